@@ -1,0 +1,209 @@
+"""The episodic HiREPS dual (eq. A.15), its minimiser, and the weights (eq. 2.16).
+
+For samples i = 1..N (those with `mask`), options o, responsibilities p̃_{io},
+returns R_i and value features φ_i = φ(s_i):
+
+    g(η, ξ, θ) = η log 1/N Σ_{i,o} p̃_{io}^{1+ξ/η} exp((R_i - θᵀφ_i)/η)
+                 + η ε + θᵀ φ̂ + ξ κ̃,          φ̂ = 1/N Σ_i φ_i      (A.15)
+
+    w_{io} ∝ p̃_{io}^{1+ξ/η} exp((R_i - θᵀφ_i)/η)                     (2.16)
+
+REPS is the case O = 1 with the entropy term off (ξ ≡ 0). All sums run in log
+space. Returns are standardised ((R - mean)/std over the valid samples) before
+the dual is minimised: the weights are invariant to an affine map of R when η,
+θ, ξ scale with it, so this makes the solver's problem independent of the reward
+scale; η, ξ, θ and g are reported back in the original reward units.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxopt
+import optax
+import optax.tree_utils as otu
+from jax.scipy.special import logsumexp
+
+LOG_BOUND = 30.0  # log η is kept within ±LOG_BOUND (standardised units)
+XI_MAX = 1e3  # ξ ∈ [0, XI_MAX] (standardised units), see `solve`
+
+
+class DualProblem(NamedTuple):
+    """One dual instance. Shapes: rewards/mask (N,), log_resp/valid (N, O), phi (N, dv)."""
+
+    rewards: jax.Array
+    log_resp: jax.Array  # log p̃_{io}; any finite value where not `valid`
+    valid: jax.Array  # bool: sample i in the buffer, option o active, p̃_{io} > 0
+    phi: jax.Array
+    mask: jax.Array
+    epsilon: jax.Array
+    kappa: jax.Array  # absolute bound κ̃; +inf switches the entropy term off
+
+
+class DualSolution(NamedTuple):
+    log_weights: jax.Array  # (N, O), normalised over all (i, o); -inf where not valid
+    eta: jax.Array
+    xi: jax.Array
+    theta: jax.Array
+    value: jax.Array
+    kl: jax.Array  # KL(p || q p̃) achieved by the weights
+    entropy: jax.Array  # -Σ w log p̃, the expected responsibility entropy achieved
+    iterations: jax.Array
+    converged: jax.Array
+    entropy_fallback: jax.Array  # the entropy bound was infeasible and dropped
+
+
+def _logits(problem: DualProblem, eta, xi, theta):
+    adv = problem.rewards - problem.phi @ theta
+    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
+    z = (1.0 + xi / eta) * lp + adv[:, None] / eta
+    return jnp.where(problem.valid, z, -jnp.inf)
+
+
+def _entropy_on(problem):
+    return jnp.isfinite(problem.kappa)
+
+
+def dual_value(problem: DualProblem, eta, xi, theta):
+    """g(η, ξ, θ) of eq. A.15 (ξ is ignored when κ̃ = ∞)."""
+    on = _entropy_on(problem)
+    xi = jnp.where(on, xi, 0.0)
+    n = jnp.sum(problem.mask)
+    phi_hat = jnp.sum(problem.phi * problem.mask[:, None], axis=0) / n
+    kappa = jnp.where(on, problem.kappa, 0.0)
+    lse = logsumexp(_logits(problem, eta, xi, theta))
+    return eta * (lse - jnp.log(n)) + eta * problem.epsilon + theta @ phi_hat + xi * kappa
+
+
+def _standardise(problem: DualProblem):
+    m = problem.mask
+    n = jnp.sum(m)
+    mean = jnp.sum(problem.rewards * m) / n
+    std = jnp.sqrt(jnp.sum(((problem.rewards - mean) * m) ** 2) / n)
+    scale = jnp.where(std > 1e-12 * (1.0 + jnp.abs(mean)), std, 1.0)
+    rewards = jnp.where(m, (problem.rewards - mean) / scale, 0.0)
+    return problem._replace(rewards=rewards), mean, scale
+
+
+def _solve_optax(problem, maxiter, tol):
+    """L-BFGS (optax, zoom line search) on x = (≈log η, logit(ξ / ξ_max), θ)."""
+
+    def unpack(x):
+        log_eta = LOG_BOUND * jnp.tanh(x[0] / LOG_BOUND)  # smooth bound, never a flat region
+        return jnp.exp(log_eta), XI_MAX * jax.nn.sigmoid(x[1]), x[2:]
+
+    def f(x):
+        return dual_value(problem, *unpack(x))
+
+    dv = problem.phi.shape[1]
+    x0 = jnp.zeros((2 + dv,), problem.rewards.dtype).at[1].set(-jnp.log(XI_MAX))  # ξ ≈ 1
+    opt = optax.lbfgs()
+    value_and_grad = optax.value_and_grad_from_state(f)
+
+    def body(carry):
+        x, state = carry
+        value, grad = value_and_grad(x, state=state)
+        grad = jnp.where(_entropy_on(problem), grad, grad.at[1].set(0.0))
+        updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=f)
+        return optax.apply_updates(x, updates), state
+
+    def cond(carry):
+        _, state = carry
+        count = otu.tree_get(state, "count")
+        err = otu.tree_norm(otu.tree_get(state, "grad"))
+        return (count == 0) | ((count < maxiter) & (err >= tol) & jnp.isfinite(err))
+
+    x, state = jax.lax.while_loop(cond, body, (x0, opt.init(x0)))
+    grad = jax.grad(f)(x)
+    grad = jnp.where(_entropy_on(problem), grad, grad.at[1].set(0.0))
+    converged = otu.tree_norm(grad) < 10 * tol
+    return unpack(x), otu.tree_get(state, "count"), converged
+
+
+def _solve_lbfgsb(problem, maxiter, tol):
+    """jaxopt.LBFGSB on x = (η, ξ, θ) with η ∈ [e^-30, e^30], ξ ∈ [0, ξ_max]."""
+
+    def f(x):
+        return dual_value(problem, x[0], x[1], x[2:])
+
+    dv = problem.phi.shape[1]
+    dtype = problem.rewards.dtype
+    x0 = jnp.zeros((2 + dv,), dtype).at[0].set(1.0).at[1].set(1.0)
+    big = jnp.exp(LOG_BOUND)
+    lower = jnp.full((2 + dv,), -jnp.inf, dtype).at[0].set(jnp.exp(-LOG_BOUND)).at[1].set(0.0)
+    upper = jnp.full((2 + dv,), jnp.inf, dtype).at[0].set(big).at[1].set(XI_MAX)
+    solver = jaxopt.LBFGSB(fun=f, maxiter=maxiter, tol=tol)
+    x, state = solver.run(x0, bounds=(lower, upper))
+    return (x[0], x[1], x[2:]), state.iter_num, state.error < tol
+
+
+SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb}
+
+
+def solve(
+    problem: DualProblem,
+    solver: str = "lbfgsb",
+    maxiter: int = 200,
+    tol: float = 1e-5,
+    entropy: bool = True,
+):
+    """Minimise the dual A.15 and return the weights of eq. 2.16 with diagnostics.
+
+    `solver` is static: "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ; the
+    default) or "optax" (optax.lbfgs on log η and a logistic ξ);
+    docs/DUAL_SOLVERS.md compares them (scripts/compare_dual_solvers.py).
+
+    The entropy bound can be infeasible within the KL bound (options that
+    overlap almost completely: no reweighting of the samples lowers the
+    responsibility entropy enough); the dual is then unbounded below as ξ, η → ∞.
+    ξ is bounded by ξ_max (standardised units); if the solver still fails, or ξ
+    sits at ξ_max, the update falls back to the KL-bounded weights without the
+    entropy bound and `entropy_fallback` says so. `entropy=False` (static) skips
+    the entropy term altogether (REPS, κ = ∞).
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown dual solver {solver!r}; allowed: {sorted(SOLVERS)}")
+    std_problem, _, scale = _standardise(problem)
+    run = SOLVERS[solver]
+    if not entropy:
+        std_problem = std_problem._replace(kappa=jnp.float32(jnp.inf))
+    (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol)
+    xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
+    fallback = jnp.zeros((), bool)
+    if entropy:
+        off = std_problem._replace(kappa=jnp.float32(jnp.inf))
+        (eta0, _, theta0), it0, conv0 = run(off, maxiter, tol)
+        fallback = _entropy_on(std_problem) & (~converged | (xi > 0.99 * XI_MAX))
+        eta, theta = jnp.where(fallback, eta0, eta), jnp.where(fallback, theta0, theta)
+        xi = jnp.where(fallback, 0.0, xi)
+        iterations = iterations + jnp.where(fallback, it0, 0)
+        converged = jnp.where(fallback, conv0, converged)
+        std_problem = std_problem._replace(
+            kappa=jnp.where(fallback, jnp.inf, std_problem.kappa)
+        )
+    z = _logits(std_problem, eta, xi, theta)
+    log_w = z - logsumexp(z)
+    w = jnp.exp(log_w)
+    n = jnp.sum(problem.mask)
+    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
+    kl = jnp.sum(jnp.where(problem.valid, w * (log_w + jnp.log(n) - lp), 0.0))
+    ent = -jnp.sum(jnp.where(problem.valid, w * lp, 0.0))
+    finite = jnp.all(jnp.isfinite(jnp.where(problem.valid, log_w, 0.0))) & jnp.isfinite(eta)
+    # back to reward units: R = mean + scale R̃ ⇒ η, ξ, θ scale by `scale`
+    # (the mean only shifts the normaliser, which cancels in the weights)
+    unscaled = std_problem._replace(rewards=problem.rewards)
+    value = dual_value(unscaled, eta * scale, xi * scale, theta * scale)
+    return DualSolution(
+        log_weights=log_w,
+        eta=eta * scale,
+        xi=xi * scale,
+        theta=theta * scale,
+        value=value,
+        kl=kl,
+        entropy=ent,
+        iterations=iterations,
+        converged=converged & finite,
+        entropy_fallback=fallback,
+    )

@@ -1,0 +1,185 @@
+"""The batched runner: one jit around scan-over-iterations, vmap over seeds and
+over sweep points of the traced hyperparameters, run in chunks.
+
+Randomness of iteration t of a seed comes from fold_in(PRNGKey(seed), t), so a
+seed's learning curve does not depend on the chunk size, on which other seeds
+or sweep points run beside it, or on an interrupt-and-resume. All sweep points
+share the seeds' random streams (common random numbers).
+
+Shapes: seeds (S,), hp a dict of (P,) arrays; every metric comes back as
+(P, S, T, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hireps_jax.learner import Learner
+from hireps_jax.task import EpisodicTask
+
+
+class Carry(NamedTuple):
+    learner: Any
+    task: Any
+    key: jax.Array
+
+
+class SolverError(RuntimeError):
+    """The dual solver failed or produced non-finite values during a run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A task, a learner and the sampling budget: all static structure."""
+
+    task: EpisodicTask
+    learner: Learner
+    samples_per_iteration: int
+    eval_contexts: int = 10
+
+    def init(self, seed, hp) -> Carry:
+        key = jax.random.PRNGKey(seed)
+        k_task, k_learner = jax.random.split(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
+        return Carry(self.learner.init(k_learner, hp), self.task.init(k_task), key)
+
+    def iteration(self, carry: Carry, hp, t) -> tuple[Carry, dict]:
+        """One learning iteration: contexts, (o, a) from the policy, rollouts, update,
+        and the exploration-free policy's return on fresh contexts."""
+        task, n = self.task, self.samples_per_iteration
+        k_ctx, k_ask, k_rew, k_ectx, k_erew = jax.random.split(jax.random.fold_in(carry.key, t), 5)
+        contexts = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ctx, n), carry.task)
+        actions, aux = self.learner.ask(k_ask, carry.learner, contexts, hp)
+        rewards = self._rewards(k_rew, carry.task, contexts, actions, t)
+        state, info = self.learner.tell(carry.learner, contexts, actions, aux, rewards, hp)
+        m = self.eval_contexts
+        e_ctx = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ectx, m), carry.task)
+        e_rew = self._rewards(k_erew, carry.task, e_ctx, self.learner.mean_action(state, e_ctx), t)
+        metrics = {"reward": jnp.mean(rewards), "reward_eval": jnp.mean(e_rew), **info}
+        return carry._replace(learner=state), metrics
+
+    def _rewards(self, key, task_state, contexts, actions, t):
+        keys = jax.random.split(key, contexts.shape[0])
+        return jax.vmap(self.task.reward, (0, None, 0, 0, None))(keys, task_state, contexts, actions, t)
+
+    def chunk(self, carry: Carry, hp, start, length: int):
+        """`length` iterations from iteration `start`, as one lax.scan."""
+        ts = start + jnp.arange(length, dtype=jnp.int32)
+        return jax.lax.scan(lambda c, t: self.iteration(c, hp, t), carry, ts)
+
+
+@dataclasses.dataclass
+class BatchedRun:
+    """Compiled init/chunk functions of an experiment over (sweep points, seeds)."""
+
+    experiment: Experiment
+
+    def __post_init__(self):
+        exp = self.experiment
+        over_seeds = jax.vmap(exp.init, in_axes=(0, None))
+        self._init = jax.jit(jax.vmap(over_seeds, in_axes=(None, 0)))
+        chunk_seeds = jax.vmap(exp.chunk, in_axes=(0, None, None, None))
+        self._chunk = jax.jit(
+            jax.vmap(chunk_seeds, in_axes=(0, 0, None, None)), static_argnums=3
+        )
+
+    def init(self, seeds, hp) -> Carry:
+        return self._init(jnp.asarray(seeds, jnp.int32), _as_arrays(hp))
+
+    def chunk(self, carry, hp, start: int, length: int):
+        return self._chunk(carry, _as_arrays(hp), jnp.int32(start), length)
+
+
+def _as_arrays(hp):
+    return {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
+
+
+def check_finite(metrics: dict, start: int, seeds, labels) -> None:
+    """Raise SolverError naming sweep point, seed and iteration of the first failure."""
+    bad = ~np.isfinite(np.asarray(metrics["reward"]))
+    for key in ("eta", "dual"):
+        if key in metrics:
+            bad |= ~np.isfinite(np.asarray(metrics[key]))
+    if "converged" in metrics:
+        bad |= ~np.asarray(metrics["converged"], bool)
+    if not bad.any():
+        return
+    p, s, t = (int(i[0]) for i in np.nonzero(bad))
+    values = {
+        k: float(np.asarray(metrics[k])[p, s, t])
+        for k in ("eta", "xi", "dual", "kl", "solver_iterations", "reward")
+        if k in metrics
+    }
+    shown = ", ".join(f"{k}={v:.4g}" for k, v in values.items())
+    raise SolverError(
+        f"sweep point {labels[p]!r}, seed {int(seeds[s])}, iteration {start + t}: the dual "
+        f"solver did not converge or returned non-finite values ({shown}). Try a smaller "
+        "epsilon, more samples per iteration, reuse > 1, or solver_maxiter larger."
+    )
+
+
+def run(
+    experiment: Experiment,
+    seeds,
+    hp: dict,
+    iterations: int,
+    chunk: int = 10,
+    labels=None,
+    carry: Carry | None = None,
+    start: int = 0,
+    on_chunk: Callable[[int, Carry, dict], None] | None = None,
+    progress: bool = False,
+):
+    """Run `iterations` iterations for every (sweep point, seed), `chunk` at a time.
+
+    Args:
+      hp: dict of (P,) arrays (or scalars, broadcast to P = 1).
+      carry/start: resume from a saved carry at iteration `start`.
+      on_chunk: called after each chunk with (next iteration, carry, metrics so far),
+        e.g. to checkpoint.
+    Returns:
+      (metrics dict of numpy arrays (P, S, T, ...), final carry).
+    """
+    hp = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in hp.items()}
+    p = max(len(v) for v in hp.values()) if hp else 1
+    hp = {k: np.broadcast_to(v, (p,)) for k, v in hp.items()}
+    labels = labels if labels is not None else [str(i) for i in range(p)]
+    seeds = np.asarray(seeds, np.int32)
+    batched = BatchedRun(experiment)
+    if carry is None:
+        carry = batched.init(seeds, hp)
+    parts: list[dict] = []
+    bar = _progress(iterations, start, progress)
+    t = start
+    while t < iterations:
+        length = min(chunk, iterations - t)
+        carry, metrics = batched.chunk(carry, hp, t, length)
+        metrics = jax.tree.map(np.asarray, metrics)
+        check_finite(metrics, t, seeds, labels)
+        parts.append(metrics)
+        t += length
+        if bar is not None:
+            bar.update(length)
+        if on_chunk is not None:
+            on_chunk(t, carry, _concat(parts))
+    if bar is not None:
+        bar.close()
+    return _concat(parts), carry
+
+
+def _concat(parts):
+    if not parts:
+        return {}
+    return {k: np.concatenate([m[k] for m in parts], axis=2) for k in parts[0]}
+
+
+def _progress(total, start, enabled):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=start, unit="it", desc="iterations")

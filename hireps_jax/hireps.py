@@ -1,0 +1,266 @@
+"""Episodic HiREPS (Table 2.1) over an explicit state pytree; REPS is its O = 1,
+entropy-off case.
+
+One `tell` is one iteration of Table 2.1 after the rollouts:
+  1. the new samples enter a fixed-size ring buffer of the last `reuse`
+     iterations (§2.8.4); q(s, a) is the collection of buffered samples;
+  2. E-step: responsibilities p̃(o|s,a) under the old policy, or hard one-hot
+     assignments to the generating option (Fig 2.10b);
+  3. minimise the dual A.15 (`hireps_jax.dual`), weights w_{i,o} of eq. 2.16;
+  4. M-step: weighted ML fits of each sub-policy (column o of w) and of the
+     gating (the whole weight matrix);
+  5. prune options with p(o) = E_s[π(o|s)] < `prune_threshold`, keeping at
+     least `min_options` (§2.8.1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from hireps_jax import dual
+from hireps_jax import features as F
+from hireps_jax.policies import HierarchicalPolicy, PolicyParams, gating, gaussian
+
+
+class Buffer(NamedTuple):
+    contexts: jax.Array  # (B, ds)
+    actions: jax.Array  # (B, da)
+    rewards: jax.Array  # (B,)
+    options: jax.Array  # (B,) int32, the option that generated the sample
+    valid: jax.Array  # (B,) bool
+
+
+class HiREPSState(NamedTuple):
+    policy: PolicyParams
+    buffer: Buffer
+    cursor: jax.Array  # next ring-buffer slot
+    iteration: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class HiREPS:
+    """Episodic HiREPS (Table 2.1) with the design choices of §2.8.
+
+    Static structure (fixes shapes or code paths):
+      action_dim, context_dim, n_options, samples_per_iteration (N).
+      reuse: keep the samples of the last `reuse` iterations (§2.8.4).
+      entropy: "relative" (hp `kappa` is κ of eq. 2.10, κ̃ = κ E_q[H(p̃)]),
+        "absolute" (hp `kappa` is κ̃ of eq. 2.11) or "off" (κ = ∞, ξ ≡ 0).
+      assignment: "soft" responsibilities or "hard" one-hot (Fig 2.10b).
+      value_features: φ(s) for context matching (eq. 2.12-2.13); no constant.
+      gating_features: φ_G(s) of the soft-max gating.
+      prune_threshold, min_options: option pruning (§2.8.1).
+      min_samples_per_option: each active option draws at least this many of
+        the N samples of an iteration (§2.8.1).
+      cov_prior, cov_floor: covariance safeguards of the sub-policy fit.
+      init_mean: centre of the initial option means (length action_dim).
+      solver, solver_maxiter, solver_tol: the dual minimiser.
+    Traced hyperparameters (`hp`, vmappable): epsilon, kappa, init_std
+    (initial sub-policy std), init_mean_std (std of the initial means, Σ_μ).
+    """
+
+    action_dim: int
+    context_dim: int = 0
+    n_options: int = 1
+    samples_per_iteration: int = 10
+    reuse: int = 1
+    entropy: Literal["relative", "absolute", "off"] = "relative"
+    assignment: Literal["soft", "hard"] = "soft"
+    value_features: F.Concat = F.Concat(())
+    gating_features: F.Concat = F.Concat((F.Constant(),))
+    prune_threshold: float = 1e-4
+    min_options: int = 1
+    min_samples_per_option: int = 0
+    cov_prior: float = 1.0
+    cov_floor: float = 1e-8
+    gating_l2: float = 1e-4
+    gating_iters: int = 30
+    init_mean: tuple[float, ...] | None = None
+    solver: str = "lbfgsb"
+    solver_maxiter: int = 200
+    solver_tol: float = 1e-5
+
+    def __post_init__(self):
+        checks = [
+            (self.action_dim >= 1, "action_dim must be >= 1"),
+            (self.context_dim >= 0, "context_dim must be >= 0"),
+            (self.n_options >= 1, "n_options must be >= 1"),
+            (self.samples_per_iteration >= 1, "samples_per_iteration must be >= 1"),
+            (self.reuse >= 1, "reuse must be >= 1"),
+            (1 <= self.min_options <= self.n_options, "min_options must be in [1, n_options]"),
+            (self.entropy in ("relative", "absolute", "off"), "entropy must be relative|absolute|off"),
+            (self.assignment in ("soft", "hard"), "assignment must be soft|hard"),
+            (self.solver in dual.SOLVERS, f"solver must be one of {sorted(dual.SOLVERS)}"),
+            (
+                self.min_samples_per_option * self.n_options <= self.samples_per_iteration,
+                f"min_samples_per_option * n_options = "
+                f"{self.min_samples_per_option * self.n_options} exceeds "
+                f"samples_per_iteration = {self.samples_per_iteration}",
+            ),
+            (
+                self.init_mean is None or len(self.init_mean) == self.action_dim,
+                f"init_mean must have action_dim = {self.action_dim} entries",
+            ),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"HiREPS: {message}")
+        if F.Constant() in self.value_features.parts:
+            raise ValueError(
+                "HiREPS: value_features must not contain a constant feature; the "
+                "normalisation constraint already plays its role (A.7)"
+            )
+
+    @property
+    def policy(self) -> HierarchicalPolicy:
+        return HierarchicalPolicy(
+            self.n_options, self.action_dim, self.context_dim, self.gating_features
+        )
+
+    @property
+    def buffer_size(self) -> int:
+        return self.reuse * self.samples_per_iteration
+
+    def hyperparameters(self) -> dict[str, float]:
+        return {"epsilon": 1.0, "kappa": 0.9, "init_std": 1.0, "init_mean_std": 0.0}
+
+    def init(self, key, hp) -> HiREPSState:
+        mean = self.init_mean if self.init_mean is not None else (0.0,) * self.action_dim
+        policy = self.policy.init(key, mean, hp["init_mean_std"], hp["init_std"])
+        b, ds, da = self.buffer_size, self.context_dim, self.action_dim
+        buffer = Buffer(
+            contexts=jnp.zeros((b, ds)),
+            actions=jnp.zeros((b, da)),
+            rewards=jnp.zeros((b,)),
+            options=jnp.zeros((b,), jnp.int32),
+            valid=jnp.zeros((b,), bool),
+        )
+        return HiREPSState(policy, buffer, jnp.int32(0), jnp.int32(0))
+
+    def ask(self, key, state: HiREPSState, contexts, hp):
+        del hp
+        n = contexts.shape[0]
+        forced = None
+        if self.min_samples_per_option > 0:
+            slot = jnp.arange(n)
+            forced = jnp.where(
+                slot < self.min_samples_per_option * self.n_options,
+                slot // self.min_samples_per_option,
+                -1,
+            )
+        return self.policy.sample(key, state.policy, contexts, forced)
+
+    def mean_action(self, state: HiREPSState, contexts):
+        return self.policy.mean_action(state.policy, contexts)
+
+    def tell(self, state: HiREPSState, contexts, actions, options, rewards, hp):
+        buffer, cursor = _insert(state.buffer, state.cursor, contexts, actions, rewards, options)
+        old = state.policy
+        log_resp, valid = self._responsibilities(old, buffer)
+        kappa_abs = self._kappa(hp["kappa"], log_resp, valid, buffer.valid)
+        phi = jax.vmap(self.value_features)(buffer.contexts)
+        problem = dual.DualProblem(
+            rewards=buffer.rewards,
+            log_resp=log_resp,
+            valid=valid,
+            phi=phi,
+            mask=buffer.valid,
+            epsilon=jnp.asarray(hp["epsilon"], jnp.float32),
+            kappa=kappa_abs,
+        )
+        sol = dual.solve(
+            problem, self.solver, self.solver_maxiter, self.solver_tol, self.entropy != "off"
+        )
+        weights = jnp.where(valid, jnp.exp(sol.log_weights), 0.0)
+        new = self._fit(old, buffer, weights)
+        new = self._prune(new, buffer)
+        info = _diagnostics(sol, kappa_abs, new, options, rewards, self.n_options)
+        return HiREPSState(new, buffer, cursor, state.iteration + 1), info
+
+    def _responsibilities(self, policy: PolicyParams, buffer: Buffer):
+        if self.assignment == "hard":
+            onehot = jax.nn.one_hot(buffer.options, self.n_options, dtype=bool)
+            log_resp = jnp.where(onehot, 0.0, -jnp.inf)
+        else:
+            log_resp = self.policy.log_responsibilities(policy, buffer.contexts, buffer.actions)
+        valid = buffer.valid[:, None] & policy.active[None, :] & jnp.isfinite(log_resp)
+        return jnp.where(valid, log_resp, 0.0), valid
+
+    def _kappa(self, kappa, log_resp, valid, mask):
+        """Absolute entropy bound κ̃; +inf when the bound is off."""
+        kappa = jnp.asarray(kappa, jnp.float32)
+        if self.entropy == "off":
+            return jnp.float32(jnp.inf)
+        if self.entropy == "absolute":
+            return kappa
+        # relative: κ̃ = κ E_q[H(q(o|s,a))] (eq. 2.10), E_q the buffer average
+        ent = -jnp.sum(jnp.where(valid, jnp.exp(log_resp) * log_resp, 0.0), axis=1)
+        mean_ent = jnp.sum(ent * mask) / jnp.maximum(jnp.sum(mask), 1)
+        return jnp.where(jnp.isfinite(kappa), kappa * mean_ent, jnp.inf)
+
+    def _fit(self, old: PolicyParams, buffer: Buffer, weights):
+        mean, gain, cov = jax.vmap(
+            gaussian.weighted_fit, in_axes=(None, None, 1, (0, 0, 0), None, None)
+        )(buffer.contexts, buffer.actions, weights, (old.mean, old.gain, old.cov),
+          self.cov_prior, self.cov_floor)
+        phi_g = self.policy.gating_phi(buffer.contexts)
+        beta = gating.weighted_fit(
+            old.gating, phi_g, weights, old.active, self.gating_l2, self.gating_iters,
+            constant_only=self.policy.constant_gating,
+        )
+        return PolicyParams(beta, mean, gain, cov, old.active)
+
+    def _prune(self, policy: PolicyParams, buffer: Buffer):
+        """Deactivate options with prior p(o) = E_s[π(o|s)] below the threshold."""
+        if self.n_options == 1:
+            return policy
+        log_g = self.policy.log_gating(policy, buffer.contexts)
+        prior = jnp.sum(jnp.exp(log_g) * buffer.valid[:, None], axis=0) / jnp.maximum(
+            jnp.sum(buffer.valid), 1
+        )
+        prior = jnp.where(policy.active, prior, -1.0)
+        rank = jnp.argsort(jnp.argsort(-prior))  # 0 = most probable option
+        keep = (prior >= self.prune_threshold) | (rank < self.min_options)
+        return policy._replace(active=policy.active & keep)
+
+
+def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options):
+    n = rewards.shape[0]
+    idx = (cursor + jnp.arange(n)) % buffer.rewards.shape[0]
+    new = Buffer(
+        buffer.contexts.at[idx].set(contexts),
+        buffer.actions.at[idx].set(actions),
+        buffer.rewards.at[idx].set(rewards),
+        buffer.options.at[idx].set(options.astype(jnp.int32)),
+        buffer.valid.at[idx].set(True),
+    )
+    return new, (cursor + n) % buffer.rewards.shape[0]
+
+
+def _diagnostics(sol: dual.DualSolution, kappa_abs, policy: PolicyParams, options, rewards, n_options):
+    onehot = jax.nn.one_hot(options, n_options)
+    count = jnp.sum(onehot, axis=0)
+    option_reward = jnp.sum(onehot * rewards[:, None], axis=0) / jnp.maximum(count, 1)
+    return {
+        "dual": sol.value,
+        "eta": sol.eta,
+        "xi": sol.xi,
+        "kl": sol.kl,
+        "entropy": sol.entropy,
+        "kappa_abs": kappa_abs,
+        "active_options": jnp.sum(policy.active),
+        "solver_iterations": sol.iterations,
+        "converged": sol.converged,
+        "entropy_fallback": sol.entropy_fallback,
+        "option_samples": count,
+        "option_reward": option_reward,
+    }
+
+
+def reps(action_dim: int, context_dim: int = 0, **kwargs) -> HiREPS:
+    """REPS (Peters et al. 2010) as the one-option, entropy-off case of HiREPS."""
+    return HiREPS(action_dim, context_dim, n_options=1, entropy="off", **kwargs)

@@ -1,0 +1,76 @@
+"""Linear-Gaussian sub-policies N(a | μ + F s, Σ) with full covariance (§2.8.1).
+
+Functions act on one option; vmap over the option axis for all of them.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import cho_solve, solve_triangular
+
+
+def mean(mu, gain, s):
+    """μ + F s for one context s (ds,) -> (da,)."""
+    return mu + gain @ s
+
+
+def logpdf(mu, gain, cov, s, a):
+    """log N(a | μ + F s, Σ) for one sample."""
+    chol = jnp.linalg.cholesky(cov)
+    return _logpdf_chol(mu + gain @ s, chol, a)
+
+
+def _logpdf_chol(m, chol, a):
+    z = solve_triangular(chol, a - m, lower=True)
+    d = a.shape[-1]
+    half_logdet = jnp.sum(jnp.log(jnp.diagonal(chol)))
+    return -0.5 * jnp.dot(z, z) - half_logdet - 0.5 * d * jnp.log(2 * jnp.pi)
+
+
+def logpdf_batch(mu, gain, cov, contexts, actions):
+    """log N(a_i | μ + F s_i, Σ) for all N samples of one option -> (N,)."""
+    chol = jnp.linalg.cholesky(cov)
+    means = mu[None, :] + contexts @ gain.T
+    return jax.vmap(_logpdf_chol, in_axes=(0, None, 0))(means, chol, actions)
+
+
+def sample(key, mu, gain, cov, s):
+    chol = jnp.linalg.cholesky(cov)
+    return mu + gain @ s + chol @ jax.random.normal(key, mu.shape, dtype=mu.dtype)
+
+
+def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=1e-6):
+    """Weighted maximum-likelihood fit of one sub-policy (eq. 2.7 with weights w_{i,o}).
+
+    Weighted least squares for [μ, F] on the design [1, s], and the weighted
+    residual covariance. Two safeguards keep Σ full rank when the effective
+    number of samples is below the action dimension (§2.8.4): a prior blend
+    Σ = (n_eff Σ_ML + ν Σ_old) / (n_eff + ν), with n_eff = (Σw)² / Σw² the Kish
+    effective sample size and ν = `cov_prior`, and a floor `cov_floor`·I. An
+    option whose weights are all zero keeps its old parameters.
+
+    Args:
+      contexts: (N, ds); actions: (N, da); weights: (N,) non-negative.
+      prior: (mu, gain, cov) of the old sub-policy.
+    Returns:
+      (mu, gain, cov).
+    """
+    mu_old, gain_old, cov_old = prior
+    total = jnp.sum(weights)
+    usable = total > 1e-30
+    w = weights / jnp.where(usable, total, 1.0)
+    n, ds = contexts.shape
+    design = jnp.concatenate([jnp.ones((n, 1), contexts.dtype), contexts], axis=1)
+    gram = design.T @ (w[:, None] * design)
+    scale = jnp.maximum(jnp.trace(gram) / (ds + 1), 1e-12)
+    gram = gram + ridge * scale * jnp.diag(jnp.ones(ds + 1).at[0].set(0.0)) + 1e-12 * jnp.eye(ds + 1)
+    coef = cho_solve((jnp.linalg.cholesky(gram), True), design.T @ (w[:, None] * actions))
+    mu, gain = coef[0], coef[1:].T
+    resid = actions - design @ coef
+    cov_ml = resid.T @ (w[:, None] * resid)
+    n_eff = 1.0 / jnp.maximum(jnp.sum(w**2), 1e-30)
+    cov = (n_eff * cov_ml + cov_prior * cov_old) / (n_eff + cov_prior)
+    cov = 0.5 * (cov + cov.T) + cov_floor * jnp.eye(cov.shape[0], dtype=cov.dtype)
+    keep = lambda new, old: jnp.where(usable, new, old)  # noqa: E731
+    return keep(mu, mu_old), keep(gain, gain_old), keep(cov, cov_old)
