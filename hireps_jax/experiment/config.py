@@ -1,0 +1,191 @@
+"""Experiment configs: TOML files validated with pydantic.
+
+A config names a task, an algorithm with its static settings, the traced
+hyperparameters (batched by sweeps) and optional named variants, each a table of
+dotted overrides of the base config (e.g. ``"algorithm.name" = "reps"``). Every
+error names the file, the field and the allowed values.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+ALGORITHMS = ("hireps", "reps", "cma_es", "xnes", "snes", "pibb")
+
+
+class ConfigError(ValueError):
+    """An invalid config; the message names each bad field and the fix."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TaskConfig(BaseModel):
+    """`name` picks a registered task; every other key is a task parameter."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+class AlgorithmConfig(_Strict):
+    name: Literal["hireps", "reps", "cma_es", "xnes", "snes", "pibb"] = "hireps"
+    options: int = Field(1, ge=1, description="number of sub-policies O")
+    entropy: Literal["relative", "absolute", "off"] = "relative"
+    assignment: Literal["soft", "hard"] = "soft"
+    reuse: int = Field(1, ge=1, description="keep samples of the last `reuse` iterations")
+    prune_threshold: float = Field(1e-4, ge=0.0, lt=1.0)
+    min_options: int = Field(1, ge=1)
+    min_samples_per_option: int = Field(0, ge=0)
+    cov_prior: float = Field(1.0, ge=0.0)
+    cov_floor: float = Field(1e-8, ge=0.0)
+    solver: Literal["lbfgsb", "optax"] = "lbfgsb"
+    solver_maxiter: int = Field(200, ge=1)
+    value_features: list[dict[str, Any]] = Field(default_factory=list)
+    gating_features: list[dict[str, Any]] = Field(default_factory=lambda: [{"type": "constant"}])
+    init_mean: list[float] | None = None
+
+
+class Hyperparameters(_Strict):
+    """Traced, vmappable numbers. Which ones an algorithm reads: see `hireps tasks`."""
+
+    epsilon: float = Field(1.0, gt=0.0, description="KL bound ε")
+    kappa: float = Field(0.9, gt=0.0, description="entropy bound κ (relative) or κ̃; inf = off")
+    init_std: float = Field(1.0, gt=0.0, description="initial exploration std")
+    init_mean_std: float = Field(0.0, ge=0.0, description="std of initial option means, Σ_μ")
+    h: float = Field(10.0, gt=0.0, description="PI^BB eliteness")
+    min_var: float = Field(1e-6, gt=0.0, description="PI^BB covariance floor")
+
+
+class ExperimentConfig(_Strict):
+    name: str
+    description: str = ""
+    seeds: int = Field(10, ge=1)
+    iterations: int = Field(50, ge=1)
+    samples_per_iteration: int = Field(10, ge=1)
+    chunk: int = Field(10, ge=1, description="iterations per compiled chunk (progress, checkpoint)")
+    eval_contexts: int = Field(10, ge=1)
+    task: TaskConfig
+    algorithm: AlgorithmConfig = Field(default_factory=AlgorithmConfig)
+    hyperparameters: Hyperparameters = Field(default_factory=Hyperparameters)
+    variants: dict[str, dict[str, Any]] = Field(default_factory=dict)
+
+    def static_key(self) -> str:
+        """Everything that fixes shapes or code paths (i.e. all but hyperparameters)."""
+        d = self.model_dump(exclude={"hyperparameters", "variants", "name", "description"})
+        return repr(d)
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read and validate a TOML config; `overrides` are dotted keys → values."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: malformed TOML: {err}") from None
+    return validate(raw, overrides, source=str(path))
+
+
+def validate(raw: dict, overrides: dict[str, Any] | None = None, source="config") -> ExperimentConfig:
+    raw = copy.deepcopy(raw)
+    for key, value in (overrides or {}).items():
+        set_dotted(raw, key, value, source)
+    try:
+        cfg = ExperimentConfig.model_validate(raw)
+    except pydantic.ValidationError as err:
+        raise ConfigError(_format(err, source)) from None
+    _check_semantics(cfg, source)
+    return cfg
+
+
+def variants(cfg: ExperimentConfig, source="config") -> dict[str, ExperimentConfig]:
+    """The named variants of a config (or {name: cfg} when it has none)."""
+    if not cfg.variants:
+        return {cfg.name: cfg}
+    base = cfg.model_dump(exclude={"variants"})
+    return {
+        label: validate(base, overrides, source=f"{source} [variants.{label}]")
+        for label, overrides in cfg.variants.items()
+    }
+
+
+def set_dotted(raw: dict, key: str, value: Any, source="config") -> None:
+    parts = key.split(".")
+    node = raw
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"{source}: cannot set {key!r}: {part!r} is not a table")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value as TOML (numbers, inf, booleans, strings, lists)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _format(err: pydantic.ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "<root>"
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key; remove it or check its spelling"
+        else:
+            msg = e["msg"]
+        got = "" if e["type"] == "missing" else f" (got {e.get('input')!r})"
+        lines.append(f"{source}: {loc}: {msg}{got}")
+    return "\n".join(lines)
+
+
+def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
+    import envs
+
+    try:
+        task = envs.make(cfg.task.name, **cfg.task.params)
+    except envs.UnknownTaskError as err:
+        raise ConfigError(f"{source}: task.name: {err.args[0]}") from None
+    except envs.TaskParamError as err:
+        raise ConfigError(f"{source}: task: {err}") from None
+    a = cfg.algorithm
+    problems = []
+    if a.min_options > a.options:
+        problems.append(f"algorithm.min_options = {a.min_options} exceeds algorithm.options = {a.options}")
+    need = a.min_samples_per_option * a.options
+    if need > cfg.samples_per_iteration:
+        problems.append(
+            f"samples_per_iteration = {cfg.samples_per_iteration} is fewer than "
+            f"algorithm.min_samples_per_option × algorithm.options = {need}"
+        )
+    if a.init_mean is not None and len(a.init_mean) != task.action_dim:
+        problems.append(
+            f"algorithm.init_mean has {len(a.init_mean)} entries; task {cfg.task.name!r} "
+            f"has action_dim = {task.action_dim}"
+        )
+    if a.name in ("reps", "cma_es", "xnes", "snes", "pibb") and a.options != 1:
+        problems.append(f"algorithm.options must be 1 for algorithm.name = {a.name!r}")
+    if a.name in ("cma_es", "xnes", "snes", "pibb") and task.context_dim > 0:
+        problems.append(
+            f"algorithm.name = {a.name!r} learns no context-dependent policy; task "
+            f"{cfg.task.name!r} has context_dim = {task.context_dim}"
+        )
+    if math.isinf(cfg.hyperparameters.epsilon):
+        problems.append("hyperparameters.epsilon must be finite")
+    if problems:
+        raise ConfigError("\n".join(f"{source}: {p}" for p in problems))
