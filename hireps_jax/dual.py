@@ -28,6 +28,7 @@ from jax.scipy.special import logsumexp
 
 LOG_BOUND = 30.0  # log η is kept within ±LOG_BOUND (standardised units)
 XI_MAX = 1e3  # ξ ∈ [0, XI_MAX] (standardised units), see `solve`
+ACCEPT = 10.0  # a solve stops at gradient norm `tol` and counts as converged below ACCEPT·tol
 
 
 class DualProblem(NamedTuple):
@@ -52,7 +53,8 @@ class DualSolution(NamedTuple):
     entropy: jax.Array  # -Σ w log p̃, the expected responsibility entropy achieved
     iterations: jax.Array
     converged: jax.Array
-    entropy_fallback: jax.Array  # the entropy bound was infeasible and dropped
+    kappa: jax.Array  # the entropy bound used: κ̃, raised to a feasible value if needed
+    entropy_fallback: jax.Array  # the solve with the entropy bound failed; bound dropped
 
 
 def _logits(problem: DualProblem, eta, xi, theta):
@@ -60,6 +62,41 @@ def _logits(problem: DualProblem, eta, xi, theta):
     lp = jnp.where(problem.valid, problem.log_resp, 0.0)
     z = (1.0 + xi / eta) * lp + adv[:, None] / eta
     return jnp.where(problem.valid, z, -jnp.inf)
+
+
+def min_entropy(problem: DualProblem, steps: int = 40):
+    """The lowest expected responsibility entropy any weights within the KL bound reach.
+
+    Minimising E_w[-log p̃] subject to KL(w || q p̃) ≤ ε is REPS with the
+    per-pair "return" log p̃_{io}: w ∝ p̃^{1+1/η}, KL decreasing in η. Bisection
+    on log η finds KL = ε (or η at its lower end when even the greedy weights
+    stay within the bound).
+    """
+    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
+    log_n = jnp.log(jnp.sum(problem.mask))
+
+    def weights(log_eta):
+        z = jnp.where(problem.valid, lp * (1.0 + jnp.exp(-log_eta)), -jnp.inf)
+        log_w = z - logsumexp(z)
+        kl = jnp.sum(jnp.where(problem.valid, jnp.exp(log_w) * (log_w + log_n - lp), 0.0))
+        return kl, -jnp.sum(jnp.where(problem.valid, jnp.exp(log_w) * lp, 0.0))
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        too_far = weights(mid)[0] > problem.epsilon  # KL too large: raise η
+        return jnp.where(too_far, mid, lo), jnp.where(too_far, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, steps, body, (jnp.float32(-12.0), jnp.float32(12.0)))
+    return weights(hi)[1]
+
+
+def _feasible_kappa(problem: DualProblem):
+    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
+    h_q = -jnp.sum(jnp.where(problem.valid, jnp.exp(lp) * lp, 0.0)) / jnp.sum(problem.mask)
+    h_min = min_entropy(problem)
+    raised = jnp.maximum(problem.kappa, h_min + 0.1 * jnp.maximum(h_q - h_min, 0.0))
+    return jnp.where(jnp.isfinite(problem.kappa), raised, problem.kappa)
 
 
 def _entropy_on(problem):
@@ -88,7 +125,11 @@ def _standardise(problem: DualProblem):
 
 
 def _solve_optax(problem, maxiter, tol):
-    """L-BFGS (optax, zoom line search) on x = (≈log η, logit(ξ / ξ_max), θ)."""
+    """L-BFGS (optax, zoom line search) on x = (≈log η, logit(ξ / ξ_max), θ).
+
+    Stops on the projected gradient in the original variables (η, ξ, θ), so the
+    tolerance means the same as for the bounded solver (|∂g/∂η| ≈ |KL - ε|).
+    """
 
     def unpack(x):
         log_eta = LOG_BOUND * jnp.tanh(x[0] / LOG_BOUND)  # smooth bound, never a flat region
@@ -96,6 +137,17 @@ def _solve_optax(problem, maxiter, tol):
 
     def f(x):
         return dual_value(problem, *unpack(x))
+
+    on = _entropy_on(problem)
+
+    def raw_error(x):
+        eta, xi, theta = unpack(x)
+        g_eta, g_xi, g_theta = jax.grad(lambda e, k, t: dual_value(problem, e, k, t), (0, 1, 2))(
+            eta, xi, theta
+        )
+        at_bound = ((xi < 1e-6) & (g_xi > 0)) | ((xi > 0.999 * XI_MAX) & (g_xi < 0)) | ~on
+        g_xi = jnp.where(at_bound, 0.0, g_xi)
+        return jnp.sqrt(g_eta**2 + g_xi**2 + jnp.sum(g_theta**2))
 
     dv = problem.phi.shape[1]
     x0 = jnp.zeros((2 + dv,), problem.rewards.dtype).at[1].set(-jnp.log(XI_MAX))  # ξ ≈ 1
@@ -105,21 +157,18 @@ def _solve_optax(problem, maxiter, tol):
     def body(carry):
         x, state = carry
         value, grad = value_and_grad(x, state=state)
-        grad = jnp.where(_entropy_on(problem), grad, grad.at[1].set(0.0))
+        grad = jnp.where(on, grad, grad.at[1].set(0.0))
         updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=f)
         return optax.apply_updates(x, updates), state
 
     def cond(carry):
-        _, state = carry
+        x, state = carry
         count = otu.tree_get(state, "count")
-        err = otu.tree_norm(otu.tree_get(state, "grad"))
+        err = raw_error(x)
         return (count == 0) | ((count < maxiter) & (err >= tol) & jnp.isfinite(err))
 
     x, state = jax.lax.while_loop(cond, body, (x0, opt.init(x0)))
-    grad = jax.grad(f)(x)
-    grad = jnp.where(_entropy_on(problem), grad, grad.at[1].set(0.0))
-    converged = otu.tree_norm(grad) < 10 * tol
-    return unpack(x), otu.tree_get(state, "count"), converged
+    return unpack(x), otu.tree_get(state, "count"), raw_error(x) < ACCEPT * tol
 
 
 def _solve_lbfgsb(problem, maxiter, tol):
@@ -136,7 +185,7 @@ def _solve_lbfgsb(problem, maxiter, tol):
     upper = jnp.full((2 + dv,), jnp.inf, dtype).at[0].set(big).at[1].set(XI_MAX)
     solver = jaxopt.LBFGSB(fun=f, maxiter=maxiter, tol=tol)
     x, state = solver.run(x0, bounds=(lower, upper))
-    return (x[0], x[1], x[2:]), state.iter_num, state.error < tol
+    return (x[0], x[1], x[2:]), state.iter_num, state.error < ACCEPT * tol
 
 
 SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb}
@@ -144,24 +193,27 @@ SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb}
 
 def solve(
     problem: DualProblem,
-    solver: str = "lbfgsb",
+    solver: str = "optax",
     maxiter: int = 200,
     tol: float = 1e-5,
     entropy: bool = True,
 ):
     """Minimise the dual A.15 and return the weights of eq. 2.16 with diagnostics.
 
-    `solver` is static: "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ; the
-    default) or "optax" (optax.lbfgs on log η and a logistic ξ);
+    `solver` is static: "optax" (optax.lbfgs on log η and a logistic ξ; the
+    default) or "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ);
     docs/DUAL_SOLVERS.md compares them (scripts/compare_dual_solvers.py).
 
     The entropy bound can be infeasible within the KL bound (options that
     overlap almost completely: no reweighting of the samples lowers the
-    responsibility entropy enough); the dual is then unbounded below as ξ, η → ∞.
-    ξ is bounded by ξ_max (standardised units); if the solver still fails, or ξ
-    sits at ξ_max, the update falls back to the KL-bounded weights without the
-    entropy bound and `entropy_fallback` says so. `entropy=False` (static) skips
-    the entropy term altogether (REPS, κ = ∞).
+    responsibility entropy enough); the dual is then unbounded below. So κ̃ is
+    first raised to what the KL bound allows, κ̃' = max(κ̃, H_min + 0.1 (H_q -
+    H_min)) with H_min from `min_entropy` and H_q the entropy under q: the
+    update then separates the options as far as it may (`kappa` in the
+    solution). Should the solve still fail, or ξ sit at its bound ξ_max, the
+    update falls back to the KL-bounded weights without the entropy bound and
+    `entropy_fallback` says so. `entropy=False` (static) skips the entropy term
+    altogether (REPS, κ = ∞).
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown dual solver {solver!r}; allowed: {sorted(SOLVERS)}")
@@ -169,6 +221,9 @@ def solve(
     run = SOLVERS[solver]
     if not entropy:
         std_problem = std_problem._replace(kappa=jnp.float32(jnp.inf))
+    else:
+        std_problem = std_problem._replace(kappa=_feasible_kappa(std_problem))
+    kappa_used = std_problem.kappa
     (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol)
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
@@ -205,5 +260,6 @@ def solve(
         entropy=ent,
         iterations=iterations,
         converged=converged & finite,
+        kappa=jnp.where(fallback, jnp.inf, kappa_used),
         entropy_fallback=fallback,
     )

@@ -80,7 +80,7 @@ class HiREPS:
     gating_l2: float = 1e-4
     gating_iters: int = 30
     init_mean: tuple[float, ...] | None = None
-    solver: str = "lbfgsb"
+    solver: str = "optax"
     solver_maxiter: int = 200
     solver_tol: float = 1e-5
 
@@ -178,7 +178,7 @@ class HiREPS:
         weights = jnp.where(valid, jnp.exp(sol.log_weights), 0.0)
         new = self._fit(old, buffer, weights)
         new = self._prune(new, buffer)
-        info = _diagnostics(sol, kappa_abs, new, options, rewards, self.n_options)
+        info = _diagnostics(sol, new, options, rewards, self.n_options)
         return HiREPSState(new, buffer, cursor, state.iteration + 1), info
 
     def _responsibilities(self, policy: PolicyParams, buffer: Buffer):
@@ -241,7 +241,7 @@ def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options):
     return new, (cursor + n) % buffer.rewards.shape[0]
 
 
-def _diagnostics(sol: dual.DualSolution, kappa_abs, policy: PolicyParams, options, rewards, n_options):
+def _diagnostics(sol: dual.DualSolution, policy: PolicyParams, options, rewards, n_options):
     onehot = jax.nn.one_hot(options, n_options)
     count = jnp.sum(onehot, axis=0)
     option_reward = jnp.sum(onehot * rewards[:, None], axis=0) / jnp.maximum(count, 1)
@@ -251,13 +251,15 @@ def _diagnostics(sol: dual.DualSolution, kappa_abs, policy: PolicyParams, option
         "xi": sol.xi,
         "kl": sol.kl,
         "entropy": sol.entropy,
-        "kappa_abs": kappa_abs,
+        "kappa_abs": sol.kappa,
         "active_options": jnp.sum(policy.active),
         "solver_iterations": sol.iterations,
         "converged": sol.converged,
         "entropy_fallback": sol.entropy_fallback,
         "option_samples": count,
         "option_reward": option_reward,
+        "option_mean": policy.mean,
+        "option_active": policy.active,
     }
 
 

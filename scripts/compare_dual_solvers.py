@@ -33,7 +33,7 @@ with ξ > 0 (entropy bound active), fallbacks (raw: would fall back), and the
 wall time of one batch after compilation.
 
     .venv/bin/python scripts/compare_dual_solvers.py            # full, writes docs/DUAL_SOLVERS.md
-    .venv/bin/python scripts/compare_dual_solvers.py --quick    # small batches, 2 scales
+    .venv/bin/python scripts/compare_dual_solvers.py --quick    # 8 problems, dv = 3, 2 scales
 """
 
 from __future__ import annotations
@@ -144,9 +144,13 @@ def _solve_one(variant: str, entropy: bool):
         if kind == "solve":
             sol = dual.solve(problem, solver=name, entropy=entropy)
             finite = jnp.isfinite(sol.kl) & jnp.isfinite(sol.eta)
+            # the entropy bound `solve` used, where it reports one (it may raise κ̃
+            # to a value the KL bound allows)
+            kappa_used = getattr(sol, "kappa", problem.kappa)
             return dict(
                 iterations=sol.iterations, converged=sol.converged & finite, kl=sol.kl,
                 entropy=sol.entropy, xi=sol.xi, fallback=sol.entropy_fallback,
+                kappa_used=jnp.broadcast_to(kappa_used, sol.kl.shape),
             )
         raw = dual.SOLVERS[name]
         (eta, xi, theta), iters, conv = raw(problem, 200, 1e-5)
@@ -157,64 +161,80 @@ def _solve_one(variant: str, entropy: bool):
         fallback = on & (~conv | (xi > 0.99 * dual.XI_MAX))
         return dict(
             iterations=iters, converged=conv & finite & jnp.isfinite(kl), kl=kl,
-            entropy=ent, xi=xi, fallback=fallback,
+            entropy=ent, xi=xi, fallback=fallback, kappa_used=problem.kappa,
         )
 
     return one
 
 
 _COMPILED: dict = {}
+COMPILE_SECONDS: dict = {}
 
 
-def compiled(variant: str, entropy: bool):
-    key = (variant, entropy)
+def compiled(variant: str, entropy: bool, problem: dual.DualProblem):
+    """The jitted, vmapped solver for this variant and these shapes, compiled ahead
+    of time (so the timed call is a pure execution)."""
+    shapes = tuple(x.shape for x in problem)
+    key = (variant, entropy, shapes)
     if key not in _COMPILED:
-        _COMPILED[key] = jax.jit(jax.vmap(_solve_one(variant, entropy)))
+        t0 = time.perf_counter()
+        fn = jax.jit(jax.vmap(_solve_one(variant, entropy)))
+        _COMPILED[key] = fn.lower(problem).compile()
+        COMPILE_SECONDS[variant] = COMPILE_SECONDS.get(variant, 0.0) + time.perf_counter() - t0
     return _COMPILED[key]
 
 
 def run_cell(variant: str, problem: dual.DualProblem, entropy: bool, repeats: int):
-    fn = compiled(variant, entropy)
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(problem))  # compiles on first use of this shape
-    first = time.perf_counter() - t0
+    fn = compiled(variant, entropy, problem)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = jax.block_until_ready(fn(problem))
         times.append(time.perf_counter() - t0)
     out = {k: np.asarray(v) for k, v in out.items()}
-    return out, min(times), first
+    return out, min(times)
 
 
-def summarise(out: dict, problem: dual.DualProblem, family: str, scale: float) -> dict:
+def summarise(out: dict, problem: dual.DualProblem, family: str, scale: float):
+    """The cell's row and per-problem masks (`met`: the entropy bound is on and was
+    met by a converged solution that also meets the KL bound)."""
     eps = np.asarray(problem.epsilon)
     kappa = np.asarray(problem.kappa)
     kl, ent = out["kl"], out["entropy"]
     ok = out["converged"] & np.isfinite(kl)
-    fail = ~ok
     kl_bind = ok & (np.abs(kl - eps) <= TOL_KL)
     kl_le = ok & (kl <= eps + TOL_KL)
     row = dict(
         n=len(eps),
         it_mean=float(np.mean(out["iterations"])),
         it_max=int(np.max(out["iterations"])),
-        failures=int(fail.sum()),
+        failures=int((~ok).sum()),
         kl_bind=float(kl_bind.mean()),
         kl_le=float(kl_le.mean()),
     )
     if family == "reps":
-        row.update(ent_ok=None, ent_n=0, xi_pos=None, fallback=None)
+        good = kl_bind
+        met = np.zeros_like(ok)
+        fallback = np.zeros_like(ok)
+        row.update(ent_ok=None, ent_n=0, xi_pos=None, fallback=None, raised=None)
     else:
-        eligible = np.isfinite(kappa) & ~out["fallback"] & ok
-        ent_ok = eligible & (ent <= kappa + TOL_ENT)
+        fallback = out["fallback"]
+        bound = out["kappa_used"]
+        eligible = np.isfinite(kappa) & ~fallback & ok
+        ent_ok = eligible & (ent <= bound + TOL_ENT)
+        good = kl_bind & (~eligible | ent_ok)
+        met = kl_bind & eligible & (ent <= kappa + TOL_ENT)  # met the original κ̃
+        raised = eligible & (bound > kappa + 1e-6 * np.maximum(1.0, np.abs(kappa)))
         row.update(
-            ent_ok=float(ent_ok.sum() / max(eligible.sum(), 1)) if eligible.any() else None,
+            raised=int(raised.sum()),
+            ent_ok=float(ent_ok.sum() / eligible.sum()) if eligible.any() else None,
             ent_n=int(eligible.sum()),
             xi_pos=float(np.mean(ok & (out["xi"] > 1e-4 * scale))),  # ξ is in reward units
-            fallback=int(out["fallback"].sum()),
+            fallback=int(fallback.sum()),
         )
-    return row
+    # converged by the solver's own test, yet a bound is missed
+    row.update(good=int(good.sum()), silent=int((ok & ~good).sum()))
+    return row, dict(met=met, fallback=fallback)
 
 
 # --- report -----------------------------------------------------------------------
@@ -231,13 +251,17 @@ def _cpu_model() -> str:
 
 
 def _git_commit() -> str:
+    """Short HEAD, noting uncommitted changes to hireps_jax/dual.py."""
     try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-            check=True,
-        ).stdout.strip()
+        git = lambda *a: subprocess.run(  # noqa: E731
+            ["git", *a], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+        head = git("rev-parse", "--short", "HEAD").strip()
+        dirty = git("status", "--porcelain", "--untracked-files=no", "--", "hireps_jax/dual.py")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    files = [line[3:] for line in dirty.splitlines() if line.strip()]
+    return head + (f" (with uncommitted changes to {', '.join(files)})" if files else "")
 
 
 def _fmt_frac(x):
@@ -261,78 +285,88 @@ def totals(rows, variant, families=FAMILIES, scales=None):
     ent_ok = sum((r["ent_ok"] or 0.0) * r["ent_n"] for r in sel)
     return dict(
         n=n,
+        good=sum(r["good"] for r in sel),
         failures=sum(r["failures"] for r in sel),
+        silent=sum(r["silent"] for r in sel),
         kl_bind=sum(r["kl_bind"] * r["n"] for r in sel) / max(n, 1),
         kl_le=sum(r["kl_le"] * r["n"] for r in sel) / max(n, 1),
         ent_ok=ent_ok / ent_n if ent_n else None,
         ent_n=ent_n,
         fallback=sum(r["fallback"] or 0 for r in sel),
+        raised=sum(r["raised"] or 0 for r in sel),
+        fb_unneeded=sum(r["fb_unneeded"] for r in sel),
         it_mean=sum(r["it_mean"] * r["n"] for r in sel) / max(n, 1),
         it_max=max((r["it_max"] for r in sel), default=0),
         time=sum(r["time"] for r in sel),
-        worst_time=max((r["time"] for r in sel), default=0.0),
     )
 
 
 def _score(t):
-    """Lower is better: failures, then bound violations, then time."""
-    bad_kl = (1.0 - t["kl_bind"]) * t["n"]
-    bad_ent = (1.0 - (t["ent_ok"] if t["ent_ok"] is not None else 1.0)) * t["ent_n"]
-    return (t["failures"] + bad_kl + bad_ent, t["time"])
+    """Lower is better: problems not solved correctly (failed, or a bound missed),
+    then unneeded fallbacks (the entropy bound dropped although it is feasible),
+    then the summed batch time."""
+    return (t["n"] - t["good"] + t["fb_unneeded"], t["time"])
+
+
+def _describe(v, t):
+    return (
+        f"`{v}`: {t['n'] - t['good']}/{t['n']} not solved correctly ({t['failures']} "
+        f"failures, {t['silent']} reported converged but missing a bound), |KL-ε| ≤ 1e-3 in "
+        f"{_fmt_frac(t['kl_bind'])}, entropy bound met in {_fmt_frac(t['ent_ok'])} of "
+        f"{t['ent_n']} eligible, {t['fallback']} fallbacks ({t['fb_unneeded']} unneeded), "
+        f"mean {t['it_mean']:.1f} / max {t['it_max']} iterations, "
+        f"{_fmt_time(t['time'])} ms summed batch time"
+    )
 
 
 def conclusion(rows, scales) -> list[str]:
-    lines = []
-    tot = {v: totals(rows, v) for v in VARIANTS}
-    feasible = {v: totals(rows, v, families=("reps", "separated")) for v in VARIANTS}
     a, b = "solve/lbfgsb", "solve/optax"
+    tot = {v: totals(rows, v) for v in VARIANTS}
     sa, sb = _score(tot[a]), _score(tot[b])
     if sa[0] == sb[0]:
         best = a if sa[1] <= sb[1] else b
-        why = "equally accurate; faster"
+        why = "equally many problems solved correctly, and faster"
     else:
         best = a if sa[0] < sb[0] else b
-        why = "fewer failures and bound violations"
+        why = "more problems solved correctly (fewer failures, missed bounds and unneeded fallbacks)"
+        if _score(tot[best])[1] > _score(tot[b if best == a else a])[1]:
+            why += ", although slower"
     other = b if best == a else a
-
-    def describe(v, t):
-        ent = _fmt_frac(t["ent_ok"])
-        return (
-            f"`{v}`: {t['failures']}/{t['n']} failures, |KL-ε| ≤ 1e-3 in "
-            f"{_fmt_frac(t['kl_bind'])}, entropy bound met in {ent} of {t['ent_n']} "
-            f"eligible, {t['fallback']} fallbacks, mean {t['it_mean']:.1f} / max "
-            f"{t['it_max']} iterations, {_fmt_time(t['time'])} ms summed batch time"
+    lines = [
+        f"**Through `dual.solve`, `{best.split('/')[1]}` is the better solver**: {why}, over "
+        f"all {tot[a]['n']} problems per solver:",
+        "",
+        f"- {_describe(best, tot[best])};",
+        f"- {_describe(other, tot[other])}.",
+        "",
+    ]
+    for fams, label in ((("reps", "separated"), "feasible families (reps, separated)"),
+                        (("overlap",), "overlap family")):
+        ta, tb = totals(rows, a, families=fams), totals(rows, b, families=fams)
+        lines.append(
+            f"On the {label}: `{a}` {ta['n'] - ta['good']}/{ta['n']} not solved correctly, "
+            f"{ta['fb_unneeded']} unneeded fallbacks, {_fmt_time(ta['time'])} ms; `{b}` "
+            f"{tb['n'] - tb['good']}/{tb['n']}, {tb['fb_unneeded']} unneeded fallbacks, "
+            f"{_fmt_time(tb['time'])} ms."
         )
-
-    lines.append(
-        f"**Through `dual.solve`, `{best.split('/')[1]}` is the better solver** ({why}) over "
-        f"all {tot[a]['n']} problems per solver:"
-    )
-    lines.append("")
-    lines.append(f"- {describe(best, tot[best])};")
-    lines.append(f"- {describe(other, tot[other])}.")
-    lines.append("")
-    fa, fb = feasible[a], feasible[b]
-    lines.append(
-        f"On the feasible families (reps + separated): `{a}` {fa['failures']} failures, "
-        f"KL binding {_fmt_frac(fa['kl_bind'])}, entropy {_fmt_frac(fa['ent_ok'])}, "
-        f"{_fmt_time(fa['time'])} ms; `{b}` {fb['failures']} failures, KL binding "
-        f"{_fmt_frac(fb['kl_bind'])}, entropy {_fmt_frac(fb['ent_ok'])}, {_fmt_time(fb['time'])} ms."
-    )
-    lines.append("")
-    # reward-scale robustness of the raw solvers
+        lines.append("")
     parts = []
     for v in ("raw/lbfgsb", "raw/optax"):
         per = []
         for s in scales:
-            t = totals(rows, v, families=("reps", "separated"), scales=(s,))
-            per.append(f"{_fmt_scale(s)}: {t['failures']} fail, KL {_fmt_frac(t['kl_bind'])}")
-        parts.append(f"`{v}` ({'; '.join(per)})")
+            t = totals(rows, v, scales=(s,))
+            per.append(f"{_fmt_scale(s)}: {t['n'] - t['good']}/{t['n']}")
+        parts.append(f"`{v}` {', '.join(per)}")
+    std = []
+    for v in (a, b):
+        per = []
+        for s in scales:
+            t = totals(rows, v, scales=(s,))
+            per.append(f"{_fmt_scale(s)}: {t['n'] - t['good']}/{t['n']}")
+        std.append(f"`{v}` {', '.join(per)}")
     lines.append(
-        "Without standardisation (raw solvers, feasible families, per reward scale): "
-        + " vs ".join(parts)
-        + ". The standardisation inside `solve` removes this dependence on the reward scale; "
-        "the `solve/*` rows are identical across scales up to float32 rounding."
+        "Reward-scale robustness, problems not solved correctly per reward scale: without "
+        "standardisation " + "; ".join(parts) + "; through `solve` " + "; ".join(std) + "."
     )
     return lines
 
@@ -343,15 +377,16 @@ def markdown(rows, meta, scales) -> str:
         "",
         "Generated by `scripts/compare_dual_solvers.py`"
         + (" (`--quick`)" if meta["quick"] else "")
-        + "; do not edit by hand.",
+        + "; rerun it to refresh.",
         "",
         f"- machine: {meta['nproc']} cores, {meta['cpu']} ({meta['platform']})",
         f"- jax {meta['jax']} (backend {meta['backend']}), jaxopt {meta['jaxopt']}, optax {meta['optax']}",
         f"- git commit: {meta['commit']}",
         f"- date: {meta['date']}",
-        f"- batch: {meta['batch']} problems per cell, N = {N_SAMPLES} samples, "
-        f"maxiter 200, tol 1e-5; total runtime {meta['runtime']:.0f} s "
-        f"(compilation included)",
+        f"- batch: {meta['batch']} problems per cell, "
+        f"N = {N_SAMPLES} samples, maxiter 200, tol 1e-5, {meta['repeats']} timed run(s) per "
+        f"cell after ahead-of-time compilation; total runtime {meta['runtime']:.0f} s, of it "
+        f"compilation: {meta['compile']}",
         "",
         "## Conclusion",
         "",
@@ -362,50 +397,62 @@ def markdown(rows, meta, scales) -> str:
         "- `solve/<solver>`: `dual.solve(problem, solver=...)` (returns standardised, "
         "entropy fallback, REPS with `entropy=False`).",
         "- `raw/<solver>`: `dual._solve_lbfgsb` / `dual._solve_optax` on the problem as "
-        "given (no standardisation, one run, no fallback); *fallback* counts the problems "
-        "where `solve` would drop the entropy bound (not converged or ξ ≥ 0.99 ξ_max).",
-        "- families: **reps** (O = 1, κ̃ = ∞); **separated** (2..5 active options, "
+        "given (no standardisation, one run, no fallback, maxiter 200, tol 1e-5); "
+        "*fallback* counts the problems where `solve` would drop the entropy bound "
+        "(not converged, or ξ > 0.99 ξ_max with ξ_max = 1e3 in reward units here).",
+        "- families: **reps** (O = 1, κ̃ = ∞); **separated** (2..5 active options of 5, "
         "p̃ of the generating option ≈ 0.9+, κ̃ = κ E_q[H(p̃)], κ ~ U[0.6, 0.9]); "
         "**overlap** (2..5 options, logit noise 0.01..0.5, κ = 0.9: hard or infeasible).",
-        "- rewards `scale · (φᵀβ - |u|²)`, u ~ N(0, I₂), φ ~ N(0, I_dv) (dv = 0: no value "
-        "features); ε ~ U[0.2, 1] < log N - log 2, so the KL bound binds in every problem.",
-        "- columns: iterations mean/max; *fail* = not converged or non-finite; "
-        "*KL=ε*: |KL - ε| ≤ 1e-3; *KL≤ε*: KL ≤ ε + 1e-3; *ent≤κ̃*: entropy ≤ κ̃ + 1e-3 "
-        "among the *n* problems with the bound on, converged and not fallen back; "
-        "*ξ>0*: bound active; *time*: ms per jitted, vmapped batch after compilation "
-        "(min of repeats).",
+        "- rewards `scale · (φᵀβ - |u|²)`, u ~ N(0, I₂), φ, β ~ N(0, I_dv) (dv = 0: no value "
+        "features); ε ~ U[0.2, 1] < log N - log 2, so the KL bound binds in every problem "
+        "(without it the optimum puts all weight on at most two (i, o) pairs, KL ≥ log N - log 2).",
+        "- columns: *iters* mean/max (`solve`: both runs when it fell back); *fail*: not "
+        "converged (solver's own test) or non-finite; *silent*: converged by the solver's "
+        "test yet |KL - ε| > 1e-3 or entropy > κ̃ + 1e-3; *KL=ε*: |KL - ε| ≤ 1e-3; *KL≤ε*: "
+        "KL ≤ ε + 1e-3; *ent≤κ̃*: entropy ≤ κ̃ + 1e-3 among the *n* problems with the bound "
+        "on, converged and not fallen back, κ̃ being the bound the solver used (`solve` "
+        "reports it in `DualSolution.kappa` where it raises an infeasible κ̃; raw solvers "
+        "use the given κ̃); *κ̃ raised*: of those *n*, how many had κ̃ raised; "
+        "*ξ>0*: entropy bound active (ξ > 1e-4·scale); "
+        "*fallback (unneeded)*: the entropy bound was dropped (although some solver met "
+        "both bounds, with the original κ̃, on that problem); *time*: ms per jitted, vmapped batch (min of runs).",
+        "- *not solved correctly*: failed, or a bound missed (KL not at ε, or entropy above "
+        "κ̃ where the bound was kept).",
         "",
         "## Totals per solver",
         "",
-        "| solver | problems | fail | KL=ε | KL≤ε | ent≤κ̃ (n) | fallback | iters mean/max | Σ time ms |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| solver | problems | not correct | fail | silent | KL=ε | KL≤ε | ent≤κ̃ (n) | κ̃ raised | fallback (unneeded) | iters mean/max | Σ time ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for fams, label in ((FAMILIES, "all"), (("reps", "separated"), "feasible")):
+    for fams, label in ((FAMILIES, "all"), (("reps", "separated"), "feasible"), (("overlap",), "overlap")):
         for v in VARIANTS:
             t = totals(rows, v, families=fams)
             out.append(
-                f"| {v} ({label}) | {t['n']} | {t['failures']} | {_fmt_frac(t['kl_bind'])} | "
-                f"{_fmt_frac(t['kl_le'])} | {_fmt_frac(t['ent_ok'])} ({t['ent_n']}) | "
-                f"{t['fallback']} | {t['it_mean']:.1f}/{t['it_max']} | {_fmt_time(t['time'])} |"
+                f"| {v} ({label}) | {t['n']} | {t['n'] - t['good']} | {t['failures']} | "
+                f"{t['silent']} | {_fmt_frac(t['kl_bind'])} | {_fmt_frac(t['kl_le'])} | "
+                f"{_fmt_frac(t['ent_ok'])} ({t['ent_n']}) | {t['raised']} | "
+                f"{t['fallback']} ({t['fb_unneeded']}) | "
+                f"{t['it_mean']:.1f}/{t['it_max']} | {_fmt_time(t['time'])} |"
             )
     for family in FAMILIES:
         out += [
             "",
             f"## {family}",
             "",
-            "| dv | scale | solver | iters mean/max | fail | KL=ε | KL≤ε | ent≤κ̃ (n) | ξ>0 | fallback | time ms |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| dv | scale | solver | iters mean/max | fail | silent | KL=ε | KL≤ε | ent≤κ̃ (n) | κ̃ raised | ξ>0 | fallback (unneeded) | time ms |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             if r["family"] != family:
                 continue
             ent = "—" if r["ent_ok"] is None else f"{_fmt_frac(r['ent_ok'])} ({r['ent_n']})"
-            fb = "—" if r["fallback"] is None else str(r["fallback"])
+            fb = "—" if r["fallback"] is None else f"{r['fallback']} ({r['fb_unneeded']})"
+            raised = "—" if r["raised"] is None else str(r["raised"])
             out.append(
                 f"| {r['dv']} | {_fmt_scale(r['scale'])} | {r['variant']} | "
-                f"{r['it_mean']:.1f}/{r['it_max']} | {r['failures']} | {_fmt_frac(r['kl_bind'])} | "
-                f"{_fmt_frac(r['kl_le'])} | {ent} | {_fmt_frac(r['xi_pos'])} | {fb} | "
-                f"{_fmt_time(r['time'])} |"
+                f"{r['it_mean']:.1f}/{r['it_max']} | {r['failures']} | {r['silent']} | "
+                f"{_fmt_frac(r['kl_bind'])} | {_fmt_frac(r['kl_le'])} | {ent} | {raised} | "
+                f"{_fmt_frac(r['xi_pos'])} | {fb} | {_fmt_time(r['time'])} |"
             )
     out.append("")
     return "\n".join(out)
@@ -420,9 +467,15 @@ def write_atomic(path: Path, text: str) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small batches, scales 1 and 1e4 only")
-    ap.add_argument("--batch", type=int, default=None, help="problems per cell (default 128, quick 16)")
-    ap.add_argument("--repeats", type=int, default=None, help="timed repeats per cell (default 2, quick 1)")
+    ap.add_argument(
+        "--quick", action="store_true",
+        help="short version: 8 problems per cell, dv = 3 only, scales 1 and 1e4",
+    )
+    ap.add_argument(
+        "--batch", type=int, default=None,
+        help="problems per cell (default 32, quick 8)",
+    )
+    ap.add_argument("--repeats", type=int, default=1, help="timed runs per cell (min is reported)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
         "--out", type=Path, default=None,
@@ -431,27 +484,37 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.out is None:
         args.out = ROOT / ("runs/dual_solvers_quick.md" if args.quick else "docs/DUAL_SOLVERS.md")
-    batch = args.batch or (16 if args.quick else 128)
-    repeats = args.repeats or (1 if args.quick else 2)
+    batch = args.batch or (8 if args.quick else 32)
+    repeats = max(args.repeats, 1)
     scales = (1.0, 1e4) if args.quick else SCALES
+    value_dims = (3,) if args.quick else VALUE_DIMS
     start = time.perf_counter()
     rng = np.random.default_rng(args.seed)
     rows = []
     for family in FAMILIES:
-        for dv in VALUE_DIMS:
+        for dv in value_dims:
             for scale in scales:
                 problem = make_batch(family, dv, scale, batch, rng)
+                cell_rows, cell_masks = [], []
                 for variant in VARIANTS:
-                    out, t, first = run_cell(variant, problem, family != "reps", repeats)
-                    row = summarise(out, problem, family, scale)
+                    out, t = run_cell(variant, problem, family != "reps", repeats)
+                    row, masks = summarise(out, problem, family, scale)
                     row.update(family=family, dv=dv, scale=scale, variant=variant, time=t)
+                    cell_rows.append(row)
+                    cell_masks.append(masks)
+                # a fallback is unneeded where some solver met both bounds on that problem
+                feasible = np.any([m["met"] for m in cell_masks], axis=0)
+                for row, masks in zip(cell_rows, cell_masks):
+                    row["fb_unneeded"] = int(np.sum(masks["fallback"] & feasible))
                     rows.append(row)
+                for row in cell_rows:
                     print(
-                        f"{family:9s} dv={dv} scale={scale:<7g} {variant:12s} "
+                        f"{family:9s} dv={dv} scale={scale:<7g} {row['variant']:12s} "
                         f"it {row['it_mean']:6.1f}/{row['it_max']:3d} fail {row['failures']:3d} "
                         f"KL=ε {_fmt_frac(row['kl_bind']):>4s} ent {_fmt_frac(row['ent_ok']):>4s} "
                         f"fb {row['fallback'] if row['fallback'] is not None else '-'} "
-                        f"{1e3 * t:7.1f} ms (first call {first:.1f} s)",
+                        f"(unneeded {row['fb_unneeded']}) silent {row['silent']} "
+                        f"{1e3 * row['time']:7.1f} ms",
                         flush=True,
                     )
     import optax  # noqa: PLC0415
@@ -469,6 +532,8 @@ def main(argv=None):
         commit=_git_commit(),
         date=datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
         batch=batch,
+        repeats=repeats,
+        compile=", ".join(f"{v} {t:.0f} s" for v, t in COMPILE_SECONDS.items()),
         runtime=time.perf_counter() - start,
     )
     text = markdown(rows, meta, scales)

@@ -50,7 +50,7 @@ class AlgorithmConfig(_Strict):
     min_samples_per_option: int = Field(0, ge=0)
     cov_prior: float = Field(1.0, ge=0.0)
     cov_floor: float = Field(1e-8, ge=0.0)
-    solver: Literal["lbfgsb", "optax"] = "lbfgsb"
+    solver: Literal["optax", "lbfgsb"] = "optax"
     solver_maxiter: int = Field(200, ge=1)
     value_features: list[dict[str, Any]] = Field(default_factory=list)
     gating_features: list[dict[str, Any]] = Field(default_factory=lambda: [{"type": "constant"}])

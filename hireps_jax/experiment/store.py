@@ -51,7 +51,7 @@ def write_toml(path: Path, obj: dict) -> None:
 
 def write_npz(path: Path, arrays: dict) -> None:
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    np.savez_compressed(buf, **arrays)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -163,3 +163,7 @@ def _drop_none(obj):
     if isinstance(obj, list):
         return [_drop_none(v) for v in obj]
     return obj
+
+
+def load_run_record(run_dir: Path) -> dict:
+    return json.loads((Path(run_dir) / "record.json").read_text())

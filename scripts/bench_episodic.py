@@ -1,0 +1,324 @@
+"""Throughput of episodic HiREPS: learning iterations × seeds per second.
+
+JAX side: `hireps_jax.experiment.runner.run` with a fresh `Experiment` on the
+quadratic bandit (`envs.make("quadratic", action_dim=D)`), all seeds vmapped,
+the iterations one `lax.scan` (chunk = iterations). 1 option is REPS
+(`hireps.reps`, O = 1, entropy bound off), 20 options is HiREPS with the
+relative entropy bound (κ = 0.9) and random initial option means. Each
+configuration runs once to compile and is then timed on a second run of the
+same iterations.
+
+NumPy reference (1 option only): plain episodic REPS written here, one seed and
+one iteration at a time in Python: Gaussian N(μ, Σ) with full covariance, the
+REPS dual g(η) = ηε + η log 1/N Σ exp(R_i/η) minimised by
+scipy.optimize.minimize(method="L-BFGS-B") with η > 0 and the analytic
+gradient, and the weighted ML update of μ and Σ (with the same covariance
+safeguards as the JAX sub-policy fit). For 20 options the ratio is taken against
+the 1-option NumPy reference with the same D, N and seeds (there is no
+NumPy HiREPS here).
+
+    .venv/bin/python scripts/bench_episodic.py --quick            # small subset
+    .venv/bin/python scripts/bench_episodic.py                    # full grid
+    .venv/bin/python scripts/bench_episodic.py --seeds 100        # grid at 100 seeds only
+    .venv/bin/python scripts/bench_episodic.py --device-report    # puddle world, 1k/10k seeds
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import itertools
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import hireps_jax  # noqa: E402,F401  (sets the XLA flags before jax starts)
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy  # noqa: E402
+from scipy.optimize import minimize  # noqa: E402
+
+import envs  # noqa: E402
+from hireps_jax import hireps  # noqa: E402
+from hireps_jax.experiment.runner import Experiment, SolverError, run  # noqa: E402
+
+OPTIONS = (1, 20)
+ACTION_DIMS = (2, 10, 50)
+SAMPLES = (10, 50)
+SEEDS = (1, 10, 100)
+ITERATIONS = 20
+QUICK = dict(options=(1, 20), dims=(10,), samples=(10,), seeds=(10, 100), iterations=10)
+EPSILON = 1.0
+INIT_STD = 1.0
+
+
+# --- JAX --------------------------------------------------------------------------
+
+
+def make_learner(options: int, action_dim: int, samples: int):
+    if options == 1:
+        return hireps.reps(action_dim, samples_per_iteration=samples)
+    return hireps.HiREPS(action_dim, n_options=options, samples_per_iteration=samples)
+
+
+def jax_hp(learner, options: int, init_std: float = INIT_STD, init_mean_std: float | None = None):
+    hp = dict(learner.hyperparameters())
+    hp.update(epsilon=EPSILON, init_std=init_std)
+    if init_mean_std is None:
+        init_mean_std = 0.0 if options == 1 else 1.0  # distinct option means (§2.9.2)
+    hp["init_mean_std"] = init_mean_std
+    return hp
+
+
+def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict) -> dict:
+    """Compile run, then the timed run of the same iterations (fresh Experiment)."""
+    seed_ids = np.arange(seeds)
+    result = dict(error=None)
+
+    def once():
+        exp = Experiment(task, learner, samples)
+        t0 = time.perf_counter()
+        try:
+            metrics, _ = run(exp, seed_ids, hp, iterations, chunk=iterations)
+        except SolverError as err:  # the computation ran; report the time anyway
+            metrics, result["error"] = None, str(err)
+        return time.perf_counter() - t0, metrics
+
+    first, _ = once()
+    seconds, metrics = once()
+    result.update(
+        first_s=first,
+        seconds=seconds,
+        throughput=iterations * seeds / seconds,
+    )
+    if metrics is not None:
+        result["final_reward_eval"] = float(np.mean(metrics["reward_eval"][..., -1]))
+        result["converged"] = float(np.mean(metrics["converged"]))
+    return result
+
+
+# --- NumPy/SciPy reference REPS ---------------------------------------------------
+
+
+def reps_weights(rewards: np.ndarray, epsilon: float) -> np.ndarray:
+    """Episodic REPS weights exp(R_i/η) / Σ exp(R_j/η) with η the dual minimiser."""
+    r = rewards - rewards.mean()
+    std = r.std()
+    r = r / std if std > 1e-12 * (1.0 + abs(rewards.mean())) else r
+    adv = r - r.max()  # ≤ 0: exp never overflows
+    n = len(r)
+
+    def dual(x):
+        eta = x[0]
+        z = np.exp(adv / eta)
+        s = z.sum()
+        w = z / s
+        g = eta * epsilon + eta * np.log(s / n) + r.max()
+        dg = epsilon + np.log(s / n) - np.dot(w, adv) / eta
+        return g, np.array([dg])
+
+    res = minimize(dual, x0=np.array([1.0]), jac=True, method="L-BFGS-B",
+                   bounds=[(1e-8, 1e8)])
+    z = np.exp(adv / res.x[0])
+    return z / z.sum()
+
+
+def numpy_reps(action_dim: int, samples: int, seeds: int, iterations: int,
+               epsilon: float = EPSILON, init_std: float = INIT_STD,
+               cov_prior: float = 1.0, cov_floor: float = 1e-8) -> dict:
+    """REPS on the quadratic bandit r(a) = -|a - a*|², seeds and iterations looped in Python."""
+    task = envs.make("quadratic", action_dim=action_dim)
+    _, target = task._coefficients()  # a* = b for context_dim = 0
+    target = target.astype(np.float64)
+    eye = np.eye(action_dim)
+    final = []
+    t0 = time.perf_counter()
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        mu = np.zeros(action_dim)
+        cov = init_std**2 * eye
+        for _ in range(iterations):
+            chol = np.linalg.cholesky(cov)
+            actions = mu + rng.standard_normal((samples, action_dim)) @ chol.T
+            rewards = -np.sum((actions - target) ** 2, axis=1)
+            w = reps_weights(rewards, epsilon)
+            mu = w @ actions
+            diff = actions - mu
+            cov_ml = (w[:, None] * diff).T @ diff
+            n_eff = 1.0 / np.sum(w**2)
+            cov = (n_eff * cov_ml + cov_prior * cov) / (n_eff + cov_prior)
+            cov = 0.5 * (cov + cov.T) + cov_floor * eye
+            reward_eval = -np.sum((mu - target) ** 2)
+        final.append(reward_eval)
+    seconds = time.perf_counter() - t0
+    return dict(seconds=seconds, throughput=iterations * seeds / seconds,
+                final_reward_eval=float(np.mean(final)))
+
+
+# --- reporting --------------------------------------------------------------------
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                             capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                "hireps_jax", "envs"], cwd=ROOT, capture_output=True,
+                               text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return out.stdout.strip() + (" (dirty)" if dirty.strip() else "")
+
+
+def meta(mode: str) -> dict:
+    nproc = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return dict(
+        mode=mode,
+        date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        commit=_git_commit(),
+        nproc=nproc,
+        cpu=_cpu_model(),
+        jax=jax.__version__,
+        numpy=np.__version__,
+        scipy=scipy.__version__,
+        devices=[str(d) for d in jax.devices()],
+        backend=jax.default_backend(),
+    )
+
+
+def write_json_atomic(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def _fmt(x, digits=0):
+    return "—" if x is None else f"{x:,.{digits}f}"
+
+
+def print_table(rows) -> None:
+    head = (f"{'O':>3} {'D':>3} {'N':>3} {'seeds':>6} | {'JAX it·seed/s':>14} {'JAX s':>7} "
+            f"{'compile+run s':>13} | {'NumPy it·seed/s':>15} {'NumPy s':>8} | {'JAX/NumPy':>9}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        j, n = r["jax"], r.get("numpy")
+        ratio = r.get("ratio")
+        note = " (vs 1-option NumPy)" if r["options"] > 1 and ratio is not None else ""
+        err = "  [solver error]" if j.get("error") else ""
+        print(
+            f"{r['options']:>3} {r['action_dim']:>3} {r['samples']:>3} {r['seeds']:>6} | "
+            f"{_fmt(j['throughput']):>14} {j['seconds']:>7.3f} {j['first_s']:>13.1f} | "
+            f"{_fmt(n and n['throughput']):>15} {(n['seconds'] if n else float('nan')):>8.3f} | "
+            f"{_fmt(ratio, 1):>9}{note}{err}"
+        )
+
+
+def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -> list:
+    rows, numpy_cache = [], {}
+    record = dict(meta=meta(mode), iterations=iterations, epsilon=EPSILON, init_std=INIT_STD,
+                  task="quadratic", results=rows)
+    for o, d, n, s in itertools.product(options, dims, samples, seeds):
+        task = envs.make("quadratic", action_dim=d)
+        learner = make_learner(o, d, n)
+        j = time_jax(task, learner, n, s, iterations, jax_hp(learner, o))
+        key = (d, n, s)
+        if key not in numpy_cache:
+            numpy_cache[key] = numpy_reps(d, n, s, iterations)
+        ref = numpy_cache[key]
+        row = dict(options=o, action_dim=d, samples=n, seeds=s,
+                   algorithm="REPS" if o == 1 else "HiREPS", jax=j, numpy=ref,
+                   numpy_reference="REPS, 1 option" + ("" if o == 1 else " (ratio vs 1-option)"),
+                   ratio=j["throughput"] / ref["throughput"])
+        rows.append(row)
+        print(f"O={o:<2} D={d:<2} N={n:<2} seeds={s:<3}: JAX {j['throughput']:,.0f} it·seed/s "
+              f"({j['seconds']:.3f} s, first run {j['first_s']:.1f} s), NumPy "
+              f"{ref['throughput']:,.0f} it·seed/s ({ref['seconds']:.3f} s), ratio "
+              f"{row['ratio']:.1f}" + (f"  [{j['error'][:80]}]" if j.get("error") else ""),
+              flush=True)
+        write_json_atomic(out, record)  # partial results survive an interrupt
+    print()
+    print(f"{iterations} iterations; throughput = learning iterations × seeds / second after "
+          "compilation; O = 1 is REPS (hireps.reps), O = 20 HiREPS, whose ratio is against the "
+          "1-option NumPy REPS reference.")
+    print_table(rows)
+    at100 = [r for r in rows if r["seeds"] == 100 and r["options"] == 1]
+    if at100:
+        lo = min(r["ratio"] for r in at100)
+        print(f"\ntarget ≥ 20× at 100 seeds (REPS, 1 option): min ratio {lo:.1f}× -> "
+              + ("met" if lo >= 20 else "NOT met"))
+    return rows
+
+
+def device_report(seeds_list, iterations, out: Path) -> list:
+    print("jax.devices():", jax.devices())
+    task = envs.make("puddle")
+    samples = 10
+    learner = hireps.HiREPS(task.action_dim, n_options=2, samples_per_iteration=samples)
+    hp = jax_hp(learner, 2, init_std=3.0, init_mean_std=1.0)
+    rows = []
+    record = dict(meta=meta("device-report"), iterations=iterations, task="puddle",
+                  options=2, samples=samples, hp=hp, results=rows)
+    for s in seeds_list:
+        j = time_jax(task, learner, samples, s, iterations, hp)
+        rows.append(dict(seeds=s, jax=j))
+        print(f"puddle HiREPS O=2 N={samples} seeds={s}: {j['throughput']:,.0f} it·seed/s "
+              f"({j['seconds']:.3f} s for {iterations} iterations; first run {j['first_s']:.1f} s)"
+              + (f"  [{j['error'][:80]}]" if j.get("error") else ""), flush=True)
+        write_json_atomic(out, record)
+    return rows
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in text.split(",") if x)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="small subset: O 1,20; D 10; N 10; seeds 10,100; 10 iterations")
+    ap.add_argument("--device-report", action="store_true",
+                    help="puddle world, HiREPS 2 options, N 10, at 1,000 and 10,000 seeds")
+    ap.add_argument("--options", type=_ints, default=None, help="comma list (default 1,20)")
+    ap.add_argument("--dims", type=_ints, default=None, help="action dims (default 2,10,50)")
+    ap.add_argument("--samples", type=_ints, default=None, help="samples per iteration (default 10,50)")
+    ap.add_argument("--seeds", type=_ints, default=None,
+                    help="seed counts (default 1,10,100; device report 1000,10000)")
+    ap.add_argument("--iterations", type=int, default=None, help=f"timed iterations (default {ITERATIONS})")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_episodic.json")
+    args = ap.parse_args(argv)
+    if args.device_report:
+        device_report(args.seeds or (1000, 10000), args.iterations or ITERATIONS, args.out)
+        print(f"wrote {args.out}")
+        return
+    base = QUICK if args.quick else dict(options=OPTIONS, dims=ACTION_DIMS, samples=SAMPLES,
+                                         seeds=SEEDS, iterations=ITERATIONS)
+    benchmark(
+        args.options or base["options"], args.dims or base["dims"],
+        args.samples or base["samples"], args.seeds or base["seeds"],
+        args.iterations or base["iterations"], args.out,
+        "quick" if args.quick else "grid",
+    )
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,296 @@
+"""Run the chapter-2 episodic experiments and regenerate docs/RESULTS.md.
+
+Each experiment of shared/EXPERIMENTS.md (rows bimodal, puddle,
+tetherball-planar, reaching) runs from its config in configs/ with 10 seeds into
+results/<name>/ (resumable; finished groups are reused), then each thesis claim
+is checked on the saved metrics. Usage:
+
+    python scripts/reproduce.py            # run what is missing, write the report
+    python scripts/reproduce.py --report   # only rewrite the report from saved runs
+    python scripts/reproduce.py --only puddle bimodal
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import hireps_jax  # noqa: E402,F401  (sets XLA flags)
+from envs.tetherball import count_modes  # noqa: E402
+import envs  # noqa: E402
+from hireps_jax.experiment import config, plots, store, sweep  # noqa: E402
+
+RESULTS = ROOT / "results"
+DOCS = ROOT / "docs"
+
+# name -> (config file, sweep over dotted keys)
+EXPERIMENTS = {
+    "bimodal": ("bimodal.toml", {}),
+    "puddle": ("puddle.toml", {}),
+    "tetherball_planar": ("tetherball_planar.toml", {}),
+    "tetherball_planar_nocontext": ("tetherball_planar_nocontext.toml", {}),
+    "reaching_baselines": ("reaching_baselines.toml", {"hyperparameters.init_std": [0.1, 0.3, 1.0]}),
+    "reaching_kappa": ("reaching.toml", {"hyperparameters.kappa": [0.7, 0.8, 0.9, 1.0, float("inf")]}),
+    "reaching_sigma_mu": ("reaching.toml", {"hyperparameters.init_mean_std": [0.0, 0.5, 1.5]}),
+    "reaching_assignment": ("reaching.toml", {"algorithm.assignment": ["soft", "hard"]}),
+    "reaching_blocking": ("reaching_blocking.toml", {}),
+}
+
+
+def run_all(names, seeds):
+    for name in names:
+        cfg_file, grid = EXPERIMENTS[name]
+        path = ROOT / "configs" / cfg_file
+        cfg = config.load(path)
+        out = RESULTS / name
+        record = out / "record.json"
+        if record.exists() and '"complete"' in record.read_text():
+            print(f"{name}: saved run found in {out.relative_to(ROOT)}")
+            continue
+        t0 = time.time()
+        groups = sweep.plan(cfg, grid, source=str(path))
+        base = {"config": cfg_file, "sweep": grid}
+        sweep.execute(groups, seeds, out, progress=True, base=base)
+        plots.plot_runs([out])
+        print(f"{name}: {time.time() - t0:.0f} s")
+
+
+# ---------------------------------------------------------------- analysis helpers
+
+
+def by_label(name):
+    return {p["label"]: p for p in store.load_run(RESULTS / name)}
+
+
+def auc(point, metric="reward_eval"):
+    """Mean over iterations and seeds: area under the learning curve."""
+    return float(np.mean(point["metrics"][metric]))
+
+
+def final(point, metric="reward_eval", last=5):
+    return float(np.mean(point["metrics"][metric][:, -last:]))
+
+
+def per_seed_final(point, metric="reward_eval", last=5):
+    return np.mean(point["metrics"][metric][:, -last:], axis=1)
+
+
+def fmt(x):
+    return f"{x:.3g}"
+
+
+def row(exp, claim, ours, holds):
+    return {"exp": exp, "claim": claim, "ours": ours, "holds": holds}
+
+
+def covered_goals(point, goals, radius=0.3):
+    """Per seed: how many goals have an active option mean within `radius` at the end."""
+    mean = point["metrics"]["option_mean"][:, -1]  # (S, O, 2)
+    active = point["metrics"]["option_active"][:, -1]  # (S, O)
+    d = np.linalg.norm(mean[:, :, None, :] - np.asarray(goals)[None, None], axis=-1)  # (S, O, G)
+    near = (d < radius) & active[:, :, None]
+    return near.any(axis=1).sum(axis=1)
+
+
+# ---------------------------------------------------------------- claims
+
+
+def check_bimodal():
+    pts = by_label("bimodal")
+    task = envs.make("bimodal")
+    goals = np.array([task.goal1, task.goal2])
+    both = {k: float(np.mean(covered_goals(p, goals) == 2)) for k, p in pts.items()}
+    early = {k: float(np.mean(p["metrics"]["reward"][:, :10])) for k, p in pts.items()}
+    ours = "; ".join(
+        f"{k}: both goals held in {both[k]:.0%} of seeds, mean sample return (it. 1-10) {fmt(early[k])}"
+        for k in pts
+    )
+    holds = both["HiREPS κ=0.8"] >= 0.7 and both["HiREPS κ=0.8"] > both["HiREPS κ=∞"]
+    return [row("bimodal", "REPS and HiREPS κ̃=∞ average over both modes; κ̃=0.8 separates its two "
+                "sub-policies onto both modes", ours, holds)]
+
+
+def puddle_modes(point):
+    """Per seed: 1 if active options go both above and below the puddle at the end."""
+    mean = point["metrics"]["option_mean"][:, -1]
+    active = point["metrics"]["option_active"][:, -1]
+    side = np.sign(mean[:, :, 1] + mean[:, :, 2])
+    up = ((side > 0) & active).any(axis=1)
+    down = ((side < 0) & active).any(axis=1)
+    return up & down
+
+
+def check_puddle():
+    pts = by_label("puddle")
+    r, u, b = pts["REPS"], pts["HiREPS unbounded (κ=∞)"], pts["HiREPS bounded (κ=0.9)"]
+    a = {k: auc(p) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: AUC {fmt(a[k])}, final {fmt(final(p))}" for k, p in pts.items())
+    modes = {k: float(np.mean(puddle_modes(p))) for k, p in pts.items() if k != "REPS"}
+    ours2 = "; ".join(f"{k}: both modes in {v:.0%} of seeds" for k, v in modes.items())
+    return [
+        row("puddle", "bounded HiREPS > unbounded HiREPS > REPS in learning speed (area under "
+            "the mean-policy learning curve)", ours, auc(b) > auc(u) > auc(r)),
+        row("puddle", "bounded HiREPS finds both modes", ours2,
+            modes["HiREPS bounded (κ=0.9)"] >= 0.7),
+    ]
+
+
+def tetherball_mode_count(point, task, last=10):
+    """Per seed: modes by the count of §2.9.1 at the end (no-context task)."""
+    m = point["metrics"]
+    counts = []
+    for s in range(m["option_mean"].shape[0]):
+        n = m["option_samples"][s, -last:]
+        rew = np.where(n > 0, m["option_reward"][s, -last:], 0.0).sum(0) / np.maximum(n.sum(0), 1)
+        used = (n.sum(0) > 0) & m["option_active"][s, -1]
+        means = m["option_mean"][s, -1]
+        low = np.asarray(task.context_low + task.action_low)
+        high = np.asarray(task.context_high + task.action_high)
+        ctx = np.zeros((means.shape[0], task.context_dim))
+        counts.append(int(count_modes(ctx, means, rew, used, low, high)))
+    return np.asarray(counts)
+
+
+def check_tetherball():
+    out = []
+    pts = by_label("tetherball_planar")
+    r, u, b = pts["REPS"], pts["HiREPS κ=∞"], pts["HiREPS κ=0.9"]
+    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, final {fmt(final(p))}" for k, p in pts.items())
+    out.append(row("tetherball-planar", "with context: bounded HiREPS > unbounded > REPS",
+                   ours, auc(b) > auc(u) > auc(r)))
+    pts = by_label("tetherball_planar_nocontext")
+    r, u, b = pts["REPS"], pts["HiREPS κ=∞"], pts["HiREPS κ=0.9"]
+    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, final {fmt(final(p))}" for k, p in pts.items())
+    same_level = abs(final(r) - final(b)) <= 0.1 * max(abs(final(b)), 0.1)
+    out.append(row("tetherball-planar", "no context: REPS is slower but reaches the same level",
+                   ours, auc(r) < min(auc(u), auc(b)) and same_level))
+    task = envs.make("tetherball-planar", contextual=False)
+    modes = {k: tetherball_mode_count(p, task) for k, p in pts.items() if k != "REPS"}
+    active = {k: float(np.mean(p["metrics"]["active_options"][:, -1])) for k, p in pts.items()
+              if k != "REPS"}
+    ours = "; ".join(f"{k}: {active[k]:.1f} sub-policies left, {modes[k].mean():.1f} modes"
+                     for k in modes)
+    out.append(row("tetherball-planar", "bounding uses fewer sub-policies yet finds more modes "
+                   "(5 partitions per dimension, mean reward > -1)", ours,
+                   active["HiREPS κ=0.9"] < active["HiREPS κ=∞"]
+                   and modes["HiREPS κ=0.9"].mean() > modes["HiREPS κ=∞"].mean()))
+    return out
+
+
+def best_by_label_prefix(pts, prefix):
+    cands = {k: p for k, p in pts.items() if k.startswith(prefix + " ")}
+    k = max(cands, key=lambda k: auc(cands[k]))
+    return k, cands[k]
+
+
+def check_reaching():
+    out = []
+    pts = by_label("reaching_baselines")
+    best = {m: best_by_label_prefix(pts, m) for m in ("HiREPS", "PI^BB", "CMA-ES", "NES")}
+    ours = "; ".join(f"{lab}: AUC {fmt(auc(p))}, final {fmt(final(p))}" for lab, p in best.values())
+    h = auc(best["HiREPS"][1])
+    out.append(row("reaching", "HiREPS converges faster than PI^BB, CMA-ES and NES (10 samples/"
+                   "iteration, each at its best initial std of 0.1/0.3/1.0)", ours,
+                   all(h > auc(p) for m, (_, p) in best.items() if m != "HiREPS")))
+    pts = by_label("reaching_kappa")
+    a = {k: auc(p) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: AUC {fmt(v)}" for k, v in a.items())
+    k09 = a["kappa=0.9"]
+    out.append(row("reaching", "κ=0.9 learns fastest; κ ≥ 1 is slower", ours,
+                   k09 >= max(a.values()) - 1e-9 and a["kappa=1.0"] < k09 and a["kappa=inf"] < k09))
+    pts = by_label("reaching_sigma_mu")
+    fin = {k: final(p) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, final {fmt(fin[k])}" for k, p in pts.items())
+    spread = max(fin.values()) - min(fin.values())
+    out.append(row("reaching", "the spread Σ_μ of the initial option means has a negligible "
+                   "overall effect (final returns within 0.1)", ours, spread <= 0.1))
+    pts = by_label("reaching_assignment")
+    s, hd = pts["assignment=soft"], pts["assignment=hard"]
+    early = {k: float(np.mean(p["metrics"]["reward_eval"][:, :10])) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: mean return it. 1-10 {fmt(early[k])}, final {fmt(final(p))}"
+                     for k, p in pts.items())
+    out.append(row("reaching", "soft assignments beat hard ones asymptotically (hard ones are "
+                   "faster early)", ours, final(s) > final(hd)))
+    pts = by_label("reaching_blocking")
+    rec = {k: float(np.mean(per_seed_final(p) > -0.5)) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: {v:.0%} of seeds recover (final return > -0.5)" for k, v in rec.items())
+    out.append(row("reaching", "after blocking at iteration 30, about half the 1-option trials "
+                   "fail to recover; more options recover more", ours,
+                   0.2 <= 1 - rec["1 option"] <= 0.8 and rec["20 options"] > rec["1 option"]))
+    return out
+
+
+CHECKS = {
+    "bimodal": (check_bimodal, ["bimodal"]),
+    "puddle": (check_puddle, ["puddle"]),
+    "tetherball": (check_tetherball, ["tetherball_planar", "tetherball_planar_nocontext"]),
+    "reaching": (check_reaching, ["reaching_baselines", "reaching_kappa", "reaching_sigma_mu",
+                                  "reaching_assignment", "reaching_blocking"]),
+}
+
+
+def write_report():
+    rows, figures, records = [], [], {}
+    for key, (check, names) in CHECKS.items():
+        if not all((RESULTS / n / "record.json").exists() for n in names):
+            rows.append(row(key, "(not run)", "no saved run in results/", None))
+            continue
+        rows.extend(check())
+        for n in names:
+            png = RESULTS / n / "learning_curves.png"
+            if png.exists():
+                dst = DOCS / "figures" / f"{n}.png"
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(png, dst)
+                figures.append(n)
+            records[n] = store.load_run_record(RESULTS / n)
+    env = next(iter(records.values()), {})
+    lines = [
+        "# Reproduction of the thesis' episodic HiREPS experiments (chapter 2)",
+        "",
+        "Generated by `python scripts/reproduce.py` from the saved runs in `results/`; do not",
+        "edit by hand. Each claim is the thesis' own (see `shared/EXPERIMENTS.md`); \"ours\" is",
+        "measured on the return of the exploration-free (mean) policy unless stated. AUC is the",
+        "mean over all iterations and seeds of that return (higher learns faster).",
+        "",
+        f"- Machine: {env.get('host', {}).get('cpu', '?')}, {env.get('host', {}).get('cpus', '?')} "
+        f"cores, device {env.get('device', {}).get('kind', '?')}",
+        f"- Seeds: {env.get('seeds', '?')} per point (0..{int(env.get('seeds', 1)) - 1})",
+        f"- Commit(s): {', '.join(sorted({r.get('commit', '?') for r in records.values()}))}",
+        f"- jax {env.get('versions', {}).get('jax', '?')}, total wall time "
+        f"{sum(r.get('wall_time_s', 0) for r in records.values()):.0f} s",
+        "",
+        "| experiment | thesis claim | ours | holds |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        verdict = {True: "holds", False: "does not hold", None: "not run"}[r["holds"]]
+        lines.append(f"| {r['exp']} | {r['claim']} | {r['ours']} | {verdict} |")
+    lines += ["", "## Learning curves (mean ± std over seeds)", ""]
+    for n in figures:
+        lines += [f"### {n}", "", f"![{n}](figures/{n}.png)", ""]
+    store.atomic_write_bytes(DOCS / "RESULTS.md", ("\n".join(lines) + "\n").encode())
+    print(f"wrote {DOCS / 'RESULTS.md'}")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--report", action="store_true", help="only rewrite the report")
+    parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these")
+    parser.add_argument("--seeds", type=int, default=10)
+    args = parser.parse_args()
+    if not args.report:
+        run_all(args.only or list(EXPERIMENTS), args.seeds)
+    write_report()
+
+
+if __name__ == "__main__":
+    main()

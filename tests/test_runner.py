@@ -1,0 +1,166 @@
+"""The batched runner: a seed's learning curve is a function of the seed and its
+hyperparameters only (chunking, neighbours in the batch, interrupt-and-resume do
+not change a bit), and failures name the sweep point, seed and iteration."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.bandit import QuadraticBandit
+from hireps_jax import features as F
+from hireps_jax import hireps
+from hireps_jax.experiment import runner
+
+NAN_FROM = 1000  # the determinism runs stay far below it
+ITERATIONS = 12
+
+
+@dataclasses.dataclass(frozen=True)
+class FlakyQuadratic(QuadraticBandit):
+    """The contextual quadratic bandit, except that from iteration NAN_FROM on the reward
+    is NaN for the seeds whose task state (one uniform draw per seed) exceeds 1/2."""
+
+    def init(self, key):
+        return jax.random.uniform(key)
+
+    def reward(self, key, task_state, context, action, iteration):
+        r = super().reward(key, task_state, context, action, iteration)
+        return jnp.where((iteration >= NAN_FROM) & (task_state > 0.5), jnp.nan, r)
+
+
+TASK = FlakyQuadratic(action_dim=1, context_dim=1)
+LEARNER = hireps.reps(1, 1, samples_per_iteration=10, solver="optax",
+                      value_features=F.Concat((F.Linear(),)))
+EXP = runner.Experiment(TASK, LEARNER, LEARNER.samples_per_iteration, eval_contexts=4)
+EPSILONS = (0.5, 1.0)
+
+
+def hp(eps):
+    return {**LEARNER.hyperparameters(), "epsilon": eps}
+
+
+def flagged(seed):
+    return float(EXP.init(seed, {k: jnp.float32(v) for k, v in hp(1.0).items()}).task) > 0.5
+
+
+def _pick_seeds():
+    """Three seeds of which only the middle one turns NaN from NAN_FROM on."""
+    flags = {s: flagged(s) for s in range(40)}
+    ok = [s for s, f in flags.items() if not f]
+    bad = [s for s, f in flags.items() if f]
+    return np.array([ok[0], bad[0], ok[1]])
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compile_once():
+    """`runner.run` builds a new `BatchedRun` per call, which retraces and recompiles; reuse
+    one per (equal) experiment so each (shape, chunk length) program compiles once here.
+    The computation is the same; resumed runs in a new process would recompile it."""
+    cache = {}
+    original = runner.BatchedRun
+
+    def cached(experiment):
+        if experiment not in cache:
+            cache[experiment] = original(experiment)
+        return cache[experiment]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runner, "BatchedRun", cached)
+        yield
+
+
+@pytest.fixture(scope="module")
+def seeds():
+    return _pick_seeds()
+
+
+@pytest.fixture(scope="module")
+def alone(seeds):
+    """run() of one seed and one sweep point, memoised by (seed, epsilon, chunk)."""
+    memo = {}
+
+    def get(seed, eps, chunk=3):
+        if (seed, eps, chunk) not in memo:
+            memo[seed, eps, chunk] = runner.run(EXP, [seed], hp(eps), ITERATIONS, chunk=chunk)
+        return memo[seed, eps, chunk]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def batch(seeds):
+    """All seeds × both sweep points in one run."""
+    return runner.run(EXP, seeds, hp(np.array(EPSILONS)), ITERATIONS, chunk=3)
+
+
+def assert_same(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key].shape == b[key].shape, key
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def metrics_at(metrics, p, s):
+    return {k: v[p : p + 1, s : s + 1] for k, v in metrics.items()}
+
+
+def carry_at(carry, p, s):
+    return jax.tree.map(lambda x: np.asarray(x)[p : p + 1, s : s + 1], carry)
+
+
+def test_learning_happens(alone, seeds):
+    """Guard against a vacuous comparison: the runs learn and the solver converges."""
+    metrics, _ = alone(int(seeds[0]), 1.0)
+    assert metrics["reward"].shape == (1, 1, ITERATIONS)
+    assert np.all(metrics["converged"])
+    assert np.mean(metrics["reward"][0, 0, -3:]) > np.mean(metrics["reward"][0, 0, :3])
+    assert len(np.unique(metrics["eta"])) == ITERATIONS
+
+
+def test_chunk_size_does_not_change_a_seed(alone, seeds):
+    seed = int(seeds[1])
+    m3, c3 = alone(seed, 1.0, chunk=3)
+    m10, c10 = alone(seed, 1.0, chunk=10)  # chunks of 10 and 2
+    assert_same(m3, m10)
+    jax.tree.map(np.testing.assert_array_equal, c3, c10)
+
+
+def test_interrupt_and_resume_equals_uninterrupted(alone, seeds):
+    seed = int(seeds[1])
+    first, carry = runner.run(EXP, [seed], hp(1.0), 6, chunk=3)
+    rest, carry = runner.run(EXP, [seed], hp(1.0), ITERATIONS, chunk=3, carry=carry, start=6)
+    resumed = {k: np.concatenate([first[k], rest[k]], axis=2) for k in first}
+    for chunk in (3, 10):
+        metrics, final = alone(seed, 1.0, chunk=chunk)
+        assert_same(resumed, metrics)
+        jax.tree.map(np.testing.assert_array_equal, carry, final)
+
+
+def test_seeds_and_sweep_points_beside_do_not_change_a_seed(alone, seeds, batch):
+    """Every (sweep point, seed) of a 2 × 3 batch equals that seed run alone at that point:
+    neither the other seeds nor the other hyperparameter values leak into it."""
+    metrics, carry = batch
+    assert metrics["reward"].shape == (len(EPSILONS), len(seeds), ITERATIONS)
+    for p, eps in enumerate(EPSILONS):
+        for s, seed in enumerate(seeds):
+            ref, ref_carry = alone(int(seed), eps)
+            assert_same(metrics_at(metrics, p, s), ref)
+            jax.tree.map(np.testing.assert_array_equal, carry_at(carry, p, s), ref_carry)
+    # the sweep points share the seeds' random streams, yet learn differently
+    assert not np.array_equal(metrics["eta"][0], metrics["eta"][1])
+    np.testing.assert_array_equal(metrics["kl"][0, :, :3] < 0.5 + 1e-3, True)
+
+
+def test_nan_reward_raises_solver_error_naming_seed_and_iteration(seeds, batch):
+    _, carry = batch  # resume the batch just before the task turns NaN for seeds[1]
+    with pytest.raises(runner.SolverError) as err:
+        runner.run(EXP, seeds, hp(np.array(EPSILONS)), NAN_FROM + 2, chunk=3, carry=carry,
+                   start=NAN_FROM - 1, labels=["eps=0.5", "eps=1.0"])
+    msg = str(err.value)
+    assert f"seed {int(seeds[1])}," in msg
+    assert f"iteration {NAN_FROM}:" in msg  # the chunk started at NAN_FROM - 1
+    assert "'eps=0.5'" in msg
+    assert flagged(int(seeds[1])) and not flagged(int(seeds[0])) and not flagged(int(seeds[2]))
