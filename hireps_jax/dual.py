@@ -21,7 +21,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jaxopt
 import optax
 import optax.tree_utils as otu
 from jax.scipy.special import logsumexp
@@ -64,31 +63,36 @@ def _logits(problem: DualProblem, eta, xi, theta):
     return jnp.where(problem.valid, z, -jnp.inf)
 
 
-def min_entropy(problem: DualProblem, steps: int = 40):
-    """The lowest expected responsibility entropy any weights within the KL bound reach.
-
-    Minimising E_w[-log p̃] subject to KL(w || q p̃) ≤ ε is REPS with the
-    per-pair "return" log p̃_{io}: w ∝ p̃^{1+1/η}, KL decreasing in η. Bisection
-    on log η finds KL = ε (or η at its lower end when even the greedy weights
-    stay within the bound).
-    """
+def _bisect_eta(problem: DualProblem, gain, steps: int = 40):
+    """REPS over the pairs (i, o) with reference q p̃ and per-pair return `gain`:
+    w ∝ p̃ exp(gain / η). KL(w) falls as η grows; bisection on log η finds
+    KL = ε (η stays at its lower end if even the greedy weights are within ε).
+    Returns (log η, log w, KL)."""
     lp = jnp.where(problem.valid, problem.log_resp, 0.0)
     log_n = jnp.log(jnp.sum(problem.mask))
 
     def weights(log_eta):
-        z = jnp.where(problem.valid, lp * (1.0 + jnp.exp(-log_eta)), -jnp.inf)
+        z = jnp.where(problem.valid, lp + gain * jnp.exp(-log_eta), -jnp.inf)
         log_w = z - logsumexp(z)
         kl = jnp.sum(jnp.where(problem.valid, jnp.exp(log_w) * (log_w + log_n - lp), 0.0))
-        return kl, -jnp.sum(jnp.where(problem.valid, jnp.exp(log_w) * lp, 0.0))
+        return log_w, kl
 
     def body(_, bounds):
         lo, hi = bounds
         mid = 0.5 * (lo + hi)
-        too_far = weights(mid)[0] > problem.epsilon  # KL too large: raise η
+        too_far = weights(mid)[1] > problem.epsilon  # KL too large: raise η
         return jnp.where(too_far, mid, lo), jnp.where(too_far, hi, mid)
 
-    lo, hi = jax.lax.fori_loop(0, steps, body, (jnp.float32(-12.0), jnp.float32(12.0)))
-    return weights(hi)[1]
+    _, hi = jax.lax.fori_loop(0, steps, body, (jnp.float32(-12.0), jnp.float32(12.0)))
+    return (hi, *weights(hi))
+
+
+def min_entropy(problem: DualProblem):
+    """The lowest expected responsibility entropy any weights within the KL bound reach:
+    minimising E_w[-log p̃] s.t. KL ≤ ε is REPS with per-pair return log p̃."""
+    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
+    _, log_w, _ = _bisect_eta(problem, lp)
+    return -jnp.sum(jnp.where(problem.valid, jnp.exp(log_w) * lp, 0.0))
 
 
 def _feasible_kappa(problem: DualProblem):
@@ -97,6 +101,26 @@ def _feasible_kappa(problem: DualProblem):
     h_min = min_entropy(problem)
     raised = jnp.maximum(problem.kappa, h_min + 0.1 * jnp.maximum(h_q - h_min, 0.0))
     return jnp.where(jnp.isfinite(problem.kappa), raised, problem.kappa)
+
+
+def _constraints_met(problem: DualProblem, w, kl, ent, eta, xi, tol=1e-3):
+    """The optimality conditions of the dual, checked on the weights themselves.
+
+    ∇g = 0 means: KL = ε (or η at its lower end with KL ≤ ε), entropy ≤ κ̃ with
+    equality unless ξ = 0, and Σ_{i,o} w φ_i = φ̂. A solve that stops at its
+    iteration limit with these met within `tol` has found the solution.
+    """
+    eps = problem.epsilon
+    kl_ok = (kl <= eps + tol) & ((jnp.abs(kl - eps) <= tol) | (eta <= 2 * jnp.exp(-LOG_BOUND)))
+    on = _entropy_on(problem)
+    kappa = jnp.where(on, problem.kappa, 0.0)
+    ent_ok = ~on | ((ent <= kappa + tol) & ((jnp.abs(ent - kappa) <= tol) | (xi <= 1e-4)))
+    m = problem.mask
+    phi_hat = jnp.sum(problem.phi * m[:, None], axis=0) / jnp.sum(m)
+    resid = jnp.sum(w, axis=1) @ problem.phi - phi_hat
+    scale = 1.0 + jnp.max(jnp.abs(problem.phi * m[:, None]), initial=0.0)
+    match_ok = jnp.max(jnp.abs(resid), initial=0.0) <= 10 * tol * scale
+    return kl_ok & ent_ok & match_ok
 
 
 def _entropy_on(problem):
@@ -183,6 +207,8 @@ def _solve_lbfgsb(problem, maxiter, tol):
     big = jnp.exp(LOG_BOUND)
     lower = jnp.full((2 + dv,), -jnp.inf, dtype).at[0].set(jnp.exp(-LOG_BOUND)).at[1].set(0.0)
     upper = jnp.full((2 + dv,), jnp.inf, dtype).at[0].set(big).at[1].set(XI_MAX)
+    import jaxopt  # imported here: it is only needed for this solver
+
     solver = jaxopt.LBFGSB(fun=f, maxiter=maxiter, tol=tol)
     x, state = solver.run(x0, bounds=(lower, upper))
     return (x[0], x[1], x[2:]), state.iter_num, state.error < ACCEPT * tol
@@ -211,9 +237,9 @@ def solve(
     H_min)) with H_min from `min_entropy` and H_q the entropy under q: the
     update then separates the options as far as it may (`kappa` in the
     solution). Should the solve still fail, or ξ sit at its bound ξ_max, the
-    update falls back to the KL-bounded weights without the entropy bound and
-    `entropy_fallback` says so. `entropy=False` (static) skips the entropy term
-    altogether (REPS, κ = ∞).
+    update falls back to KL-bounded weights without the entropy bound (η by
+    bisection so that KL = ε, θ = 0) and `entropy_fallback` says so.
+    `entropy=False` (static) skips the entropy term altogether (REPS, κ = ∞).
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown dual solver {solver!r}; allowed: {sorted(SOLVERS)}")
@@ -228,13 +254,14 @@ def solve(
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
     if entropy:
-        off = std_problem._replace(kappa=jnp.float32(jnp.inf))
-        (eta0, _, theta0), it0, conv0 = run(off, maxiter, tol)
+        # fallback: KL-bounded weights by bisection on η, no entropy bound, θ = 0
+        rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
+        log_eta0, _, kl0 = _bisect_eta(std_problem, rewards)
         fallback = _entropy_on(std_problem) & (~converged | (xi > 0.99 * XI_MAX))
-        eta, theta = jnp.where(fallback, eta0, eta), jnp.where(fallback, theta0, theta)
+        eta = jnp.where(fallback, jnp.exp(log_eta0), eta)
+        theta = jnp.where(fallback, 0.0, theta)
         xi = jnp.where(fallback, 0.0, xi)
-        iterations = iterations + jnp.where(fallback, it0, 0)
-        converged = jnp.where(fallback, conv0, converged)
+        converged = jnp.where(fallback, kl0 <= std_problem.epsilon + 1e-3, converged)
         std_problem = std_problem._replace(
             kappa=jnp.where(fallback, jnp.inf, std_problem.kappa)
         )
@@ -246,6 +273,7 @@ def solve(
     kl = jnp.sum(jnp.where(problem.valid, w * (log_w + jnp.log(n) - lp), 0.0))
     ent = -jnp.sum(jnp.where(problem.valid, w * lp, 0.0))
     finite = jnp.all(jnp.isfinite(jnp.where(problem.valid, log_w, 0.0))) & jnp.isfinite(eta)
+    converged = converged | _constraints_met(std_problem, w, kl, ent, eta, xi)
     # back to reward units: R = mean + scale R̃ ⇒ η, ξ, θ scale by `scale`
     # (the mean only shifts the normaliser, which cancels in the weights)
     unscaled = std_problem._replace(rewards=problem.rewards)

@@ -34,12 +34,14 @@ wall time of one batch after compilation.
 
     .venv/bin/python scripts/compare_dual_solvers.py            # full, writes docs/DUAL_SOLVERS.md
     .venv/bin/python scripts/compare_dual_solvers.py --quick    # 8 problems, dv = 3, 2 scales
+    .venv/bin/python scripts/compare_dual_solvers.py --render runs/dual_solvers.json  # re-render
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import subprocess
@@ -171,21 +173,38 @@ _COMPILED: dict = {}
 COMPILE_SECONDS: dict = {}
 
 
-def compiled(variant: str, entropy: bool, problem: dual.DualProblem):
-    """The jitted, vmapped solver for this variant and these shapes, compiled ahead
-    of time (so the timed call is a pure execution)."""
-    shapes = tuple(x.shape for x in problem)
-    key = (variant, entropy, shapes)
-    if key not in _COMPILED:
+def _key(variant: str, entropy: bool, problem: dual.DualProblem):
+    return variant, entropy, tuple(x.shape for x in problem)
+
+
+def compile_all(jobs, workers: int) -> float:
+    """Compile the jitted, vmapped solver of every (variant, entropy, problem shapes)
+    ahead of time, so a timed call is a pure execution. Tracing runs here in
+    turn; the XLA compilations, which release the GIL, run `workers` at a time."""
+    from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+    t_start = time.perf_counter()
+    lowered = {}
+    for variant, entropy, problem in jobs:
+        key = _key(variant, entropy, problem)
+        if key not in _COMPILED and key not in lowered:
+            lowered[key] = jax.jit(jax.vmap(_solve_one(variant, entropy))).lower(problem)
+
+    def build(item):
+        key, low = item
         t0 = time.perf_counter()
-        fn = jax.jit(jax.vmap(_solve_one(variant, entropy)))
-        _COMPILED[key] = fn.lower(problem).compile()
-        COMPILE_SECONDS[variant] = COMPILE_SECONDS.get(variant, 0.0) + time.perf_counter() - t0
-    return _COMPILED[key]
+        exe = low.compile()
+        return key, exe, time.perf_counter() - t0
+
+    with ThreadPoolExecutor(max_workers=max(workers, 1)) as pool:
+        for key, exe, seconds in pool.map(build, lowered.items()):
+            _COMPILED[key] = exe
+            COMPILE_SECONDS[key[0]] = COMPILE_SECONDS.get(key[0], 0.0) + seconds
+    return time.perf_counter() - t_start
 
 
 def run_cell(variant: str, problem: dual.DualProblem, entropy: bool, repeats: int):
-    fn = compiled(variant, entropy, problem)
+    fn = _COMPILED[_key(variant, entropy, problem)]
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -301,11 +320,29 @@ def totals(rows, variant, families=FAMILIES, scales=None):
     )
 
 
-def _score(t):
-    """Lower is better: problems not solved correctly (failed, or a bound missed),
-    then unneeded fallbacks (the entropy bound dropped although it is feasible),
-    then the summed batch time."""
-    return (t["n"] - t["good"] + t["fb_unneeded"], t["time"])
+CRITERIA = (
+    ("problems not solved correctly (failed, or a bound missed)", lambda t: t["n"] - t["good"]),
+    ("unneeded fallbacks (entropy bound dropped although another solver met it)",
+     lambda t: t["fb_unneeded"]),
+    ("fallbacks (the entropy-bounded solve failed, KL-only weights used)",
+     lambda t: t["fallback"]),
+)
+
+
+def _decide(ta, tb):
+    """(winner 0|1, reason): the first criterion whose counts differ by more than
+    0.5% of the problems decides; else the summed batch time, if it differs by
+    more than 20%; else a tie (None)."""
+    margin = max(2, int(0.005 * ta["n"]))
+    for label, get in CRITERIA:
+        va, vb = get(ta), get(tb)
+        if abs(va - vb) > margin:
+            return (0 if va < vb else 1), f"fewer {label}: {min(va, vb)} vs {max(va, vb)}"
+    if max(ta["time"], tb["time"]) > 1.2 * min(ta["time"], tb["time"]):
+        return (0 if ta["time"] < tb["time"] else 1), (
+            f"equally accurate and faster: {_fmt_time(min(ta['time'], tb['time']))} vs "
+            f"{_fmt_time(max(ta['time'], tb['time']))} ms summed batch time")
+    return None, "no clear difference in accuracy or time"
 
 
 def _describe(v, t):
@@ -319,27 +356,46 @@ def _describe(v, t):
     )
 
 
-def conclusion(rows, scales) -> list[str]:
+def conclusion(rows, scales, compile_seconds=None) -> list[str]:
     a, b = "solve/lbfgsb", "solve/optax"
     tot = {v: totals(rows, v) for v in VARIANTS}
-    sa, sb = _score(tot[a]), _score(tot[b])
-    if sa[0] == sb[0]:
-        best = a if sa[1] <= sb[1] else b
-        why = "equally many problems solved correctly, and faster"
+    winner, why = _decide(tot[a], tot[b])
+    if winner is None:
+        best, other = a, b
+        head = f"**Through `dual.solve`, neither solver is clearly better** ({why})"
     else:
-        best = a if sa[0] < sb[0] else b
-        why = "more problems solved correctly (fewer failures, missed bounds and unneeded fallbacks)"
-        if _score(tot[best])[1] > _score(tot[b if best == a else a])[1]:
-            why += ", although slower"
-    other = b if best == a else a
+        best, other = (a, b) if winner == 0 else (b, a)
+        head = f"**Through `dual.solve`, `{best.split('/')[1]}` is the better solver**: {why}"
+        if "faster" not in why:
+            faster = tot[best]["time"] <= tot[other]["time"]
+            head += (f"; it is also {'faster' if faster else 'slower'} "
+                     f"({_fmt_time(tot[best]['time'])} vs {_fmt_time(tot[other]['time'])} ms "
+                     "summed batch time)")
     lines = [
-        f"**Through `dual.solve`, `{best.split('/')[1]}` is the better solver**: {why}, over "
-        f"all {tot[a]['n']} problems per solver:",
+        head + f". Over all {tot[a]['n']} problems per solver:",
         "",
         f"- {_describe(best, tot[best])};",
         f"- {_describe(other, tot[other])}.",
         "",
     ]
+    fa, fb = tot[a]["fallback"], tot[b]["fallback"]
+    if fa != fb:
+        more, less = (a, b) if fa > fb else (b, a)
+        lines += [
+            f"The entropy-bounded solve failed and fell back to the KL-only weights in "
+            f"{tot[more]['fallback']} problems with `{more}` against {tot[less]['fallback']} "
+            f"with `{less}` (overlap family: "
+            f"{totals(rows, more, families=('overlap',))['fallback']} vs "
+            f"{totals(rows, less, families=('overlap',))['fallback']}), so `{less}` keeps the "
+            "option-separating bound more often.",
+            "",
+        ]
+    if compile_seconds:
+        lines += [
+            "Compilation (vmapped, all shapes of this run, summed): "
+            + ", ".join(f"`{v}` {t:.0f} s" for v, t in compile_seconds.items()) + ".",
+            "",
+        ]
     for fams, label in ((("reps", "separated"), "feasible families (reps, separated)"),
                         (("overlap",), "overlap family")):
         ta, tb = totals(rows, a, families=fams), totals(rows, b, families=fams)
@@ -350,23 +406,19 @@ def conclusion(rows, scales) -> list[str]:
             f"{_fmt_time(tb['time'])} ms."
         )
         lines.append("")
-    parts = []
-    for v in ("raw/lbfgsb", "raw/optax"):
+    def per_scale(v):
         per = []
         for s in scales:
             t = totals(rows, v, scales=(s,))
-            per.append(f"{_fmt_scale(s)}: {t['n'] - t['good']}/{t['n']}")
-        parts.append(f"`{v}` {', '.join(per)}")
-    std = []
-    for v in (a, b):
-        per = []
-        for s in scales:
-            t = totals(rows, v, scales=(s,))
-            per.append(f"{_fmt_scale(s)}: {t['n'] - t['good']}/{t['n']}")
-        std.append(f"`{v}` {', '.join(per)}")
+            per.append(f"{_fmt_scale(s)}: {t['n'] - t['good']} + {t['fb_unneeded']}")
+        return f"`{v}` {', '.join(per)}"
+
+    n_scale = totals(rows, a, scales=(scales[0],))["n"]
     lines.append(
-        "Reward-scale robustness, problems not solved correctly per reward scale: without "
-        "standardisation " + "; ".join(parts) + "; through `solve` " + "; ".join(std) + "."
+        f"Reward-scale robustness, per reward scale (of {n_scale} problems each) the problems "
+        "not solved correctly + the unneeded fallbacks: without standardisation "
+        + "; ".join(per_scale(v) for v in ("raw/lbfgsb", "raw/optax"))
+        + "; through `solve` " + "; ".join(per_scale(v) for v in (a, b)) + "."
     )
     return lines
 
@@ -390,7 +442,7 @@ def markdown(rows, meta, scales) -> str:
         "",
         "## Conclusion",
         "",
-        *conclusion(rows, scales),
+        *conclusion(rows, scales, meta.get("compile_seconds")),
         "",
         "## Setup",
         "",
@@ -476,12 +528,23 @@ def main(argv=None):
         help="problems per cell (default 32, quick 8)",
     )
     ap.add_argument("--repeats", type=int, default=1, help="timed runs per cell (min is reported)")
+    ap.add_argument("--compile-workers", type=int, default=2,
+                    help="XLA compilations run in parallel (default 2)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
         "--out", type=Path, default=None,
         help="markdown output (default docs/DUAL_SOLVERS.md; --quick: runs/dual_solvers_quick.md)",
     )
+    ap.add_argument("--render", type=Path, default=None,
+                    help="only rewrite the markdown from a saved runs/dual_solvers.json")
     args = ap.parse_args(argv)
+    if args.render is not None:
+        saved = json.loads(args.render.read_text())
+        out = args.out or ROOT / ("runs/dual_solvers_quick.md" if saved["meta"]["quick"]
+                                  else "docs/DUAL_SOLVERS.md")
+        write_atomic(out, markdown(saved["rows"], saved["meta"], tuple(saved["meta"]["scales"])))
+        print(f"wrote {out}")
+        return
     if args.out is None:
         args.out = ROOT / ("runs/dual_solvers_quick.md" if args.quick else "docs/DUAL_SOLVERS.md")
     batch = args.batch or (8 if args.quick else 32)
@@ -490,33 +553,38 @@ def main(argv=None):
     value_dims = (3,) if args.quick else VALUE_DIMS
     start = time.perf_counter()
     rng = np.random.default_rng(args.seed)
+    cells = [
+        (family, dv, scale, make_batch(family, dv, scale, batch, rng))
+        for family in FAMILIES for dv in value_dims for scale in scales
+    ]
+    jobs = [(v, family != "reps", p) for family, _, _, p in cells for v in VARIANTS]
+    compile_wall = compile_all(jobs, args.compile_workers)
+    print(f"compiled {len(_COMPILED)} solver functions in {compile_wall:.0f} s", flush=True)
+    run_cell(VARIANTS[0], cells[0][3], cells[0][0] != "reps", 1)  # warm-up (first execution)
     rows = []
-    for family in FAMILIES:
-        for dv in value_dims:
-            for scale in scales:
-                problem = make_batch(family, dv, scale, batch, rng)
-                cell_rows, cell_masks = [], []
-                for variant in VARIANTS:
-                    out, t = run_cell(variant, problem, family != "reps", repeats)
-                    row, masks = summarise(out, problem, family, scale)
-                    row.update(family=family, dv=dv, scale=scale, variant=variant, time=t)
-                    cell_rows.append(row)
-                    cell_masks.append(masks)
-                # a fallback is unneeded where some solver met both bounds on that problem
-                feasible = np.any([m["met"] for m in cell_masks], axis=0)
-                for row, masks in zip(cell_rows, cell_masks):
-                    row["fb_unneeded"] = int(np.sum(masks["fallback"] & feasible))
-                    rows.append(row)
-                for row in cell_rows:
-                    print(
-                        f"{family:9s} dv={dv} scale={scale:<7g} {row['variant']:12s} "
-                        f"it {row['it_mean']:6.1f}/{row['it_max']:3d} fail {row['failures']:3d} "
-                        f"KL=ε {_fmt_frac(row['kl_bind']):>4s} ent {_fmt_frac(row['ent_ok']):>4s} "
-                        f"fb {row['fallback'] if row['fallback'] is not None else '-'} "
-                        f"(unneeded {row['fb_unneeded']}) silent {row['silent']} "
-                        f"{1e3 * row['time']:7.1f} ms",
-                        flush=True,
-                    )
+    for family, dv, scale, problem in cells:
+        cell_rows, cell_masks = [], []
+        for variant in VARIANTS:
+            out, t = run_cell(variant, problem, family != "reps", repeats)
+            row, masks = summarise(out, problem, family, scale)
+            row.update(family=family, dv=dv, scale=scale, variant=variant, time=t)
+            cell_rows.append(row)
+            cell_masks.append(masks)
+        # a fallback is unneeded where some solver met both bounds on that problem
+        feasible = np.any([m["met"] for m in cell_masks], axis=0)
+        for row, masks in zip(cell_rows, cell_masks):
+            row["fb_unneeded"] = int(np.sum(masks["fallback"] & feasible))
+            rows.append(row)
+        for row in cell_rows:
+            print(
+                f"{family:9s} dv={dv} scale={scale:<7g} {row['variant']:12s} "
+                f"it {row['it_mean']:6.1f}/{row['it_max']:3d} fail {row['failures']:3d} "
+                f"KL=ε {_fmt_frac(row['kl_bind']):>4s} ent {_fmt_frac(row['ent_ok']):>4s} "
+                f"fb {row['fallback'] if row['fallback'] is not None else '-'} "
+                f"(unneeded {row['fb_unneeded']}) silent {row['silent']} "
+                f"{1e3 * row['time']:7.1f} ms",
+                flush=True,
+            )
     import optax  # noqa: PLC0415
     from importlib.metadata import version  # noqa: PLC0415
 
@@ -533,12 +601,18 @@ def main(argv=None):
         date=datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
         batch=batch,
         repeats=repeats,
-        compile=", ".join(f"{v} {t:.0f} s" for v, t in COMPILE_SECONDS.items()),
+        compile=f"{compile_wall:.0f} s wall, {len(_COMPILED)} functions, "
+        f"{args.compile_workers} in parallel (" + ", ".join(
+            f"{v} {t:.0f} s" for v, t in COMPILE_SECONDS.items()) + ")",
         runtime=time.perf_counter() - start,
     )
+    meta["compile_seconds"] = dict(COMPILE_SECONDS)
+    meta["scales"] = list(scales)
     text = markdown(rows, meta, scales)
     write_atomic(args.out, text)
-    print("\n".join(conclusion(rows, scales)))
+    data = args.out.with_suffix(".json") if args.quick else ROOT / "runs" / "dual_solvers.json"
+    write_atomic(data, json.dumps(dict(meta=meta, rows=rows), indent=1))
+    print("\n".join(conclusion(rows, scales, meta["compile_seconds"])))
     print(f"wrote {args.out} ({meta['runtime']:.0f} s)")
 
 

@@ -165,15 +165,15 @@ def test_kl_bound_binds_and_features_match(name, eps):
     w = weights(sol)
     assert bool(sol.converged) and not bool(sol.entropy_fallback)
     assert abs(w.sum() - 1.0) < 1e-5
-    _, _, _, kl_np, ent_np = np_terms(pr, float(sol.eta), float(sol.xi), np.asarray(sol.theta, np.float64))
     lp = pr["lp"]
     kl = np.sum(w * (np.log(w) + np.log(N) - lp))
     assert abs(float(sol.kl) - kl) < 1e-4  # reported KL is the KL of the returned weights
     assert kl <= eps + TOL and abs(kl - eps) <= TOL
     assert abs(float(sol.entropy) + np.sum(w * lp)) < 1e-4
     np.testing.assert_allclose(w.sum(1) @ pr["phi"], pr["phi"].mean(0), atol=TOL)
-    # the returned η, θ regenerate the weights through eq. 2.16
-    np.testing.assert_allclose(kl_np, kl, atol=TOL)
+    # the returned η, θ (reward units) regenerate the weights through eq. 2.16
+    _, _, w_np, _, _ = np_terms(pr, float(sol.eta), float(sol.xi), np.asarray(sol.theta, np.float64))
+    np.testing.assert_allclose(w, w_np, atol=1e-5)
 
 
 @pytest.mark.parametrize("name", SOLVERS)
@@ -325,11 +325,12 @@ def test_infeasible_entropy_bound_falls_back_to_kl_only(name):
     assert bool(sol.entropy_fallback)
     assert np.all(np.isfinite(np.asarray(sol.log_weights))) and np.all(np.isfinite(w))
     assert abs(w.sum() - 1.0) < 1e-5 and float(sol.xi) == 0.0
-    assert float(sol.kl) <= pr["eps"] + TOL
-    assert np.isfinite(float(sol.eta)) and np.isfinite(float(sol.value))
-    # the fallback weights are those of the KL-only problem
-    free = solver(name)(to_jax(dict(pr, kappa=np.inf)))
-    np.testing.assert_allclose(w, weights(free), atol=1e-5)
+    kl = np.sum(w * (np.log(w) + np.log(N) - pr["lp"]))
+    assert kl <= pr["eps"] + TOL and float(sol.kl) <= pr["eps"] + TOL
+    assert np.isfinite(float(sol.eta)) and float(sol.eta) > 0 and np.isfinite(float(sol.value))
+    # the fallback weights are eq. 2.16 without the entropy term (ξ = 0) at the returned η, θ
+    _, _, w_ref, _, _ = np_terms(pr, float(sol.eta), 0.0, np.asarray(sol.theta, np.float64))
+    np.testing.assert_allclose(w, w_ref, atol=1e-5)
 
 
 def test_unknown_solver_names_the_allowed_ones():

@@ -154,14 +154,17 @@ def test_min_samples_per_option_in_ask(active):
                                    active=jnp.asarray(active, bool))
     state = state._replace(policy=policy)
     contexts = jnp.zeros((10, 0))
-    for seed in range(5):
-        key = jax.random.PRNGKey(seed)
-        _, options = forced.ask(key, state, contexts, None)
-        count = np.bincount(np.asarray(options), minlength=3)
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+
+    def draw(learner):
+        ask = jax.vmap(lambda k: learner.ask(k, state, contexts, None)[1])
+        return np.asarray(jit0(ask)(keys))
+
+    for options in draw(forced):
+        count = np.bincount(options, minlength=3)
         assert np.all(count[np.asarray(active, bool)] >= 3), count
         assert count[~np.asarray(active, bool)].sum() == 0, count
-        _, options = free.ask(key, state, contexts, None)  # without it option 0 takes all
-        assert np.all(np.asarray(options) == 0)
+    assert np.all(draw(free) == 0)  # without the minimum, option 0 takes every sample
 
 
 def test_hard_assignment_weights_only_the_generating_option():

@@ -1,6 +1,15 @@
 """The batched runner: a seed's learning curve is a function of the seed and its
-hyperparameters only (chunking, neighbours in the batch, interrupt-and-resume do
-not change a bit), and failures name the sweep point, seed and iteration."""
+hyperparameters only, and failures name the sweep point, seed and iteration.
+
+Chunking and interrupt-and-resume reproduce a run bit for bit. Neighbours in the
+batch (other seeds, other sweep points) change neither the random streams nor
+the algorithm, but XLA compiles the (P, S) batch for its size, so some sums may
+round differently than for a lone seed. With LLVM at -O0 (tests/conftest.py)
+the 2 × 3 batch below is bit-identical to the lone runs; at XLA's default level
+only its evaluation return differs (by ~1e-10), and on a contextual task the
+M-step's weighted sums differ by an ulp, which the learning dynamics amplify to
+~1e-7 within 12 iterations. Those comparisons therefore use a tolerance.
+"""
 
 import dataclasses
 
@@ -10,7 +19,6 @@ import numpy as np
 import pytest
 
 from envs.bandit import QuadraticBandit
-from hireps_jax import features as F
 from hireps_jax import hireps
 from hireps_jax.experiment import runner
 
@@ -20,7 +28,7 @@ ITERATIONS = 12
 
 @dataclasses.dataclass(frozen=True)
 class FlakyQuadratic(QuadraticBandit):
-    """The contextual quadratic bandit, except that from iteration NAN_FROM on the reward
+    """The quadratic bandit, except that from iteration NAN_FROM on the reward
     is NaN for the seeds whose task state (one uniform draw per seed) exceeds 1/2."""
 
     def init(self, key):
@@ -31,9 +39,9 @@ class FlakyQuadratic(QuadraticBandit):
         return jnp.where((iteration >= NAN_FROM) & (task_state > 0.5), jnp.nan, r)
 
 
-TASK = FlakyQuadratic(action_dim=1, context_dim=1)
-LEARNER = hireps.reps(1, 1, samples_per_iteration=10, solver="optax",
-                      value_features=F.Concat((F.Linear(),)))
+TASK = FlakyQuadratic(action_dim=1)
+# reuse = 2: the sample buffer outlives an iteration, so resuming must carry it
+LEARNER = hireps.reps(1, samples_per_iteration=10, reuse=2, solver="optax", init_mean=(-1.0,))
 EXP = runner.Experiment(TASK, LEARNER, LEARNER.samples_per_iteration, eval_contexts=4)
 EPSILONS = (0.5, 1.0)
 
@@ -48,10 +56,12 @@ def flagged(seed):
 
 def _pick_seeds():
     """Three seeds of which only the middle one turns NaN from NAN_FROM on."""
-    flags = {s: flagged(s) for s in range(40)}
-    ok = [s for s, f in flags.items() if not f]
-    bad = [s for s, f in flags.items() if f]
-    return np.array([ok[0], bad[0], ok[1]])
+    ok, bad = [], []
+    for seed in range(100):
+        (bad if flagged(seed) else ok).append(seed)
+        if len(ok) >= 2 and bad:
+            return np.array([ok[0], bad[0], ok[1]])
+    raise AssertionError("no suitable seeds")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -103,6 +113,14 @@ def assert_same(a, b):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
+def assert_close(a, b, what=""):
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind in "biu":  # counts, flags, keys: exact
+        np.testing.assert_array_equal(a, b, err_msg=what)
+    else:
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5, err_msg=what)
+
+
 def metrics_at(metrics, p, s):
     return {k: v[p : p + 1, s : s + 1] for k, v in metrics.items()}
 
@@ -141,17 +159,27 @@ def test_interrupt_and_resume_equals_uninterrupted(alone, seeds):
 
 def test_seeds_and_sweep_points_beside_do_not_change_a_seed(alone, seeds, batch):
     """Every (sweep point, seed) of a 2 × 3 batch equals that seed run alone at that point:
-    neither the other seeds nor the other hyperparameter values leak into it."""
+    neither the other seeds nor the other hyperparameter values leak into it. Exact where
+    no float rounding is involved; otherwise to 1e-5 abs + 1e-4 rel (the ulp differences of
+    the batched program stay below 1e-6 over 12 iterations; the KL is only determined to
+    the solver tolerance 1e-5). A leak (wrong key, wrong hp) shows as O(1e-2)."""
     metrics, carry = batch
     assert metrics["reward"].shape == (len(EPSILONS), len(seeds), ITERATIONS)
     for p, eps in enumerate(EPSILONS):
         for s, seed in enumerate(seeds):
             ref, ref_carry = alone(int(seed), eps)
-            assert_same(metrics_at(metrics, p, s), ref)
-            jax.tree.map(np.testing.assert_array_equal, carry_at(carry, p, s), ref_carry)
+            got = metrics_at(metrics, p, s)
+            assert got.keys() == ref.keys()
+            # before the first update: same key, same initial policy -> bit-identical
+            np.testing.assert_array_equal(got["reward"][..., 0], ref["reward"][..., 0])
+            for key in ref:
+                assert_close(got[key], ref[key], key)
+            jax.tree.map(assert_close, carry_at(carry, p, s), ref_carry)
     # the sweep points share the seeds' random streams, yet learn differently
-    assert not np.array_equal(metrics["eta"][0], metrics["eta"][1])
-    np.testing.assert_array_equal(metrics["kl"][0, :, :3] < 0.5 + 1e-3, True)
+    assert not np.allclose(metrics["eta"][0], metrics["eta"][1], rtol=1e-2)
+    assert np.all(metrics["kl"][0] <= EPSILONS[0] + 1e-3) and np.all(metrics["kl"][1] <= EPSILONS[1] + 1e-3)
+    # and the seeds differ from each other
+    assert not np.allclose(metrics["reward"][:, 0], metrics["reward"][:, 2], rtol=1e-2)
 
 
 def test_nan_reward_raises_solver_error_naming_seed_and_iteration(seeds, batch):

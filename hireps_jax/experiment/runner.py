@@ -2,9 +2,13 @@
 over sweep points of the traced hyperparameters, run in chunks.
 
 Randomness of iteration t of a seed comes from fold_in(PRNGKey(seed), t), so a
-seed's learning curve does not depend on the chunk size, on which other seeds
-or sweep points run beside it, or on an interrupt-and-resume. All sweep points
-share the seeds' random streams (common random numbers).
+seed's learning curve is bit-identical whatever the chunk size and after an
+interrupt-and-resume, and does not depend on which other seeds or sweep points
+run beside it: up to floating-point rounding, since XLA may pick other kernels
+for another batch shape (bit-identical at `--xla_backend_optimization_level=0`;
+ulp-level differences at the default level, which can grow to ~1e-7 over
+iterations). All sweep points share the seeds' random streams (common random
+numbers).
 
 Shapes: seeds (S,), hp a dict of (P,) arrays; every metric comes back as
 (P, S, T, ...).
@@ -13,6 +17,7 @@ Shapes: seeds (S,), hp a dict of (P,) arrays; every metric comes back as
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -41,6 +46,22 @@ class Experiment:
     learner: Learner
     samples_per_iteration: int
     eval_contexts: int = 10
+
+    def __post_init__(self):
+        for attr in ("samples_per_iteration", "population_size"):
+            n = getattr(self.learner, attr, None)
+            if n is not None and n != self.samples_per_iteration:
+                raise ValueError(
+                    f"Experiment: samples_per_iteration = {self.samples_per_iteration} but the "
+                    f"learner was built for {attr} = {n}; use the same number"
+                )
+        for attr in ("action_dim", "context_dim"):
+            mine, theirs = getattr(self.learner, attr, None), getattr(self.task, attr)
+            if mine is not None and mine != theirs:
+                raise ValueError(
+                    f"Experiment: the learner has {attr} = {mine}, the task {type(self.task).__name__} "
+                    f"has {attr} = {theirs}"
+                )
 
     def init(self, seed, hp) -> Carry:
         key = jax.random.PRNGKey(seed)
@@ -94,6 +115,12 @@ class BatchedRun:
         return self._chunk(carry, _as_arrays(hp), jnp.int32(start), length)
 
 
+@functools.lru_cache(maxsize=32)
+def compiled(experiment: Experiment) -> BatchedRun:
+    """The compiled functions of an experiment, built once per (hashable) experiment."""
+    return BatchedRun(experiment)
+
+
 def _as_arrays(hp):
     return {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
 
@@ -108,7 +135,8 @@ def check_finite(metrics: dict, start: int, seeds, labels) -> None:
         bad |= ~np.asarray(metrics["converged"], bool)
     if not bad.any():
         return
-    p, s, t = (int(i[0]) for i in np.nonzero(bad))
+    where = np.argwhere(bad)
+    p, s, t = (int(i) for i in where[np.argmin(where[:, 2])])  # the earliest iteration
     values = {
         k: float(np.asarray(metrics[k])[p, s, t])
         for k in ("eta", "xi", "dual", "kl", "solver_iterations", "reward")
@@ -149,7 +177,7 @@ def run(
     hp = {k: np.broadcast_to(v, (p,)) for k, v in hp.items()}
     labels = labels if labels is not None else [str(i) for i in range(p)]
     seeds = np.asarray(seeds, np.int32)
-    batched = BatchedRun(experiment)
+    batched = compiled(experiment)
     if carry is None:
         carry = batched.init(seeds, hp)
     parts: list[dict] = []

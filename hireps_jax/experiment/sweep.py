@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hireps_jax.experiment import build, config, store
-from hireps_jax.experiment.runner import BatchedRun, run
+from hireps_jax.experiment.runner import compiled, run
 
 
 @dataclasses.dataclass
@@ -95,7 +95,7 @@ def _run_group(group: Group, seeds: int, gdir: Path | None, progress: bool):
     carry, start, done = None, 0, {}
     ckpt = gdir / "checkpoint.npz" if gdir is not None else None
     if ckpt is not None and ckpt.exists():
-        template = BatchedRun(exp).init(seed_ids, hp)
+        template = compiled(exp).init(seed_ids, hp)
         start, carry, done = store.load_checkpoint(ckpt, template, seed_ids, hp)
     if gdir is not None:
         store.write_toml(gdir / "config.toml", cfg.model_dump(exclude={"variants"}))
