@@ -4,14 +4,14 @@ JAX side: the runner of hireps_jax/experiment/runner.py with a fresh
 `Experiment` on the quadratic bandit (`envs.make("quadratic", action_dim=D)`),
 all seeds vmapped, the iterations one `lax.scan` (chunk = iterations). 1 option
 is REPS (`hireps.reps`: O = 1, entropy bound off), 20 options HiREPS with the
-relative entropy bound (κ = 0.9) and random initial option means. Two timings
-after compilation, each on a second run of the same iterations:
-  exec   the runner's compiled init + chunk (`BatchedRun`, what `run` drives):
-         the first call compiles, the second is timed;
-  run()  a whole second `run(...)` call with a fresh `Experiment`. `run` makes
-         new jit wrappers on every call and so re-traces; a throw-away
-         persistent compilation cache spares it the recompilation, the time
-         still includes tracing, lowering and loading the executable.
+relative entropy bound (κ = 0.9) and random initial option means. Timed after
+compilation, on a second run of the same iterations:
+  run()  `run(...)` with a fresh `Experiment`, once to compile, then the timed
+         second call (the runner keeps the compiled functions of an equal
+         experiment; should it not, a throw-away persistent compilation cache
+         spares the recompilation, the time then includes re-tracing);
+  exec   the runner's compiled init + chunk alone (metrics to numpy), without
+         run()'s checks and bookkeeping.
 
 NumPy reference (1 option only): plain episodic REPS written here, one seed and
 one iteration at a time in Python: Gaussian N(μ, Σ) with full covariance, the
@@ -57,13 +57,8 @@ from scipy.optimize import minimize  # noqa: E402
 
 import envs  # noqa: E402
 from hireps_jax import hireps  # noqa: E402
-from hireps_jax.experiment.runner import (  # noqa: E402
-    BatchedRun,
-    Experiment,
-    SolverError,
-    check_finite,
-    run,
-)
+from hireps_jax.experiment import runner  # noqa: E402
+from hireps_jax.experiment.runner import BatchedRun, Experiment, SolverError, run  # noqa: E402
 
 OPTIONS = (1, 20)
 ACTION_DIMS = (2, 10, 50)
@@ -93,57 +88,63 @@ def jax_hp(learner, options: int, init_std: float = INIT_STD, init_mean_std: flo
     return hp
 
 
-def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict,
-             run_call: bool = True) -> dict:
-    """Throughput of the runner after compilation.
+def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict) -> dict:
+    """Throughput of the runner after compilation, two ways.
 
-    `exec`: the runner's compiled functions (`BatchedRun` of runner.py, which
-    `run` drives: init, then the iterations as one chunk, metrics to numpy),
-    first call compiles, the second is timed. `run`: a whole second `run(...)`
-    call with a fresh `Experiment` and chunk = iterations. `run` builds new jit
-    wrappers on every call, so it re-traces; with the persistent compilation
-    cache switched on here it loads the executable instead of recompiling, and
-    its time is execution + tracing/lowering + cache load.
+    `run`: `run(...)` with a fresh `Experiment` and chunk = iterations, once to
+    compile, then timed on a second call of the same iterations (the runner
+    keeps the compiled functions of an equal experiment). `exec`: only the
+    runner's compiled init + chunk and the metrics to numpy, without run()'s
+    checks and bookkeeping.
     """
     seed_ids = np.arange(seeds)
+    result = dict(error=None)
+
+    def run_once():
+        t0 = time.perf_counter()
+        try:
+            metrics, _ = run(Experiment(task, learner, samples), seed_ids, hp, iterations,
+                             chunk=iterations)
+        except SolverError as err:  # the computation ran; report the time anyway
+            metrics, result["error"] = None, str(err)
+        return time.perf_counter() - t0, metrics
+
+    first, _ = run_once()
+    seconds, metrics = run_once()
+    result.update(first_s=first, run_seconds=seconds, run_throughput=iterations * seeds / seconds)
+
+    cached = getattr(runner, "compiled", None)  # the runner's cache of compiled experiments
+    batched = cached(Experiment(task, learner, samples)) if cached else BatchedRun(
+        Experiment(task, learner, samples))
     hp_arrays = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in hp.items()}
-    batched = BatchedRun(Experiment(task, learner, samples))
 
     def execute():
         carry = batched.init(seed_ids, hp_arrays)
-        carry, metrics = batched.chunk(carry, hp_arrays, 0, iterations)
-        return jax.tree.map(np.asarray, metrics)
+        carry, out = batched.chunk(carry, hp_arrays, 0, iterations)
+        return jax.tree.map(np.asarray, out)
 
+    if cached is None:
+        execute()  # compiles (from the persistent cache)
     t0 = time.perf_counter()
-    execute()
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    metrics = execute()
-    seconds = time.perf_counter() - t0
-    result = dict(
-        first_s=first, seconds=seconds, throughput=iterations * seeds / seconds,
-        final_reward_eval=float(np.mean(metrics["reward_eval"][..., -1])),
-        converged=float(np.mean(metrics["converged"])) if "converged" in metrics else None,
-        error=None, run_seconds=None, run_throughput=None,
-    )
-    try:
-        check_finite(metrics, 0, seed_ids, ["0"])
-    except SolverError as err:
-        result["error"] = str(err)
-    if run_call:
-        t0 = time.perf_counter()
-        try:
-            run(Experiment(task, learner, samples), seed_ids, hp, iterations, chunk=iterations)
-        except SolverError:
-            pass  # same computation as above; already recorded
-        result["run_seconds"] = time.perf_counter() - t0
-        result["run_throughput"] = iterations * seeds / result["run_seconds"]
+    out = execute()
+    exec_s = time.perf_counter() - t0
+    result.update(exec_seconds=exec_s, exec_throughput=iterations * seeds / exec_s)
+    metrics = metrics if metrics is not None else out
+    result["final_reward_eval"] = float(np.mean(metrics["reward_eval"][..., -1]))
+    if "converged" in metrics:
+        result["converged"] = float(np.mean(metrics["converged"]))
+    if "solver_iterations" in metrics:
+        it = np.asarray(metrics["solver_iterations"])
+        result["solver_iterations_mean"] = float(it.mean())
+        # a vmapped while loop runs until its slowest seed is done
+        result["solver_iterations_max_over_seeds"] = float(it.max(axis=1).mean())
     return result
 
 
 def enable_compilation_cache() -> str:
-    """A throw-away persistent compilation cache, so a repeated `run` call loads
-    its executables instead of compiling them again."""
+    """A throw-away persistent compilation cache: where the runner does not keep
+    compiled experiments itself, a repeated `run` call then loads its executables
+    instead of compiling them again (it still re-traces)."""
     import atexit  # noqa: PLC0415
     import shutil  # noqa: PLC0415
     import tempfile  # noqa: PLC0415
@@ -268,36 +269,33 @@ def _fmt(x, digits=0):
 
 
 def print_table(rows) -> None:
-    head = (f"{'O':>3} {'D':>3} {'N':>3} {'seeds':>6} | {'JAX exec':>10} {'exec s':>7} "
-            f"{'run() it·s/s':>12} {'run() s':>7} {'compile s':>9} | {'NumPy':>8} {'NumPy s':>8} | "
-            f"{'JAX/NumPy':>9} {'run()/NumPy':>11}")
+    head = (f"{'O':>3} {'D':>3} {'N':>3} {'seeds':>6} | {'JAX run()':>10} {'run s':>7} "
+            f"{'JAX exec':>10} {'exec s':>7} {'compile+1st s':>13} | {'NumPy':>8} {'NumPy s':>8} | "
+            f"{'run/NumPy':>9} {'exec/NumPy':>10}")
     print("throughput in learning iterations × seeds / s")
     print(head)
     print("-" * len(head))
     for r in rows:
         j, n = r["jax"], r["numpy"]
-        note = "  (ratio vs 1-option NumPy REPS)" if r["options"] > 1 else ""
+        note = "  (vs 1-option NumPy REPS)" if r["options"] > 1 else ""
         err = "  [solver error]" if j.get("error") else ""
-        run_ratio = r.get("run_ratio")
         print(
             f"{r['options']:>3} {r['action_dim']:>3} {r['samples']:>3} {r['seeds']:>6} | "
-            f"{_fmt(j['throughput']):>10} {j['seconds']:>7.3f} "
-            f"{_fmt(j.get('run_throughput')):>12} "
-            f"{(j['run_seconds'] if j.get('run_seconds') else float('nan')):>7.2f} "
-            f"{j['first_s']:>9.1f} | {_fmt(n['throughput']):>8} {n['seconds']:>8.3f} | "
-            f"{_fmt(r['ratio'], 1):>9} {_fmt(run_ratio, 2):>11}{note}{err}"
+            f"{_fmt(j['run_throughput']):>10} {j['run_seconds']:>7.3f} "
+            f"{_fmt(j['exec_throughput']):>10} {j['exec_seconds']:>7.3f} {j['first_s']:>13.1f} | "
+            f"{_fmt(n['throughput']):>8} {n['seconds']:>8.3f} | "
+            f"{_fmt(r['ratio'], 1):>9} {_fmt(r['exec_ratio'], 1):>10}{note}{err}"
         )
 
 
-def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str,
-              run_call: bool = True) -> list:
+def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -> list:
     rows, numpy_cache = [], {}
     record = dict(meta=meta(mode), iterations=iterations, epsilon=EPSILON, init_std=INIT_STD,
                   task="quadratic", results=rows)
     for o, d, n, s in itertools.product(options, dims, samples, seeds):
         task = envs.make("quadratic", action_dim=d)
         learner = make_learner(o, d, n)
-        j = time_jax(task, learner, n, s, iterations, jax_hp(learner, o), run_call)
+        j = time_jax(task, learner, n, s, iterations, jax_hp(learner, o))
         key = (d, n, s)
         if key not in numpy_cache:
             numpy_cache[key] = numpy_reps(d, n, s, iterations)
@@ -307,35 +305,31 @@ def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str,
             algorithm="REPS (hireps.reps)" if o == 1 else "HiREPS",
             jax=j, numpy=ref,
             numpy_reference="REPS, 1 option" + ("" if o == 1 else "; ratio vs the 1-option reference"),
-            ratio=j["throughput"] / ref["throughput"],
-            run_ratio=(j["run_throughput"] / ref["throughput"]) if j.get("run_throughput") else None,
+            ratio=j["run_throughput"] / ref["throughput"],
+            exec_ratio=j["exec_throughput"] / ref["throughput"],
         )
         rows.append(row)
-        print(f"O={o:<2} D={d:<2} N={n:<2} seeds={s:<3}: JAX exec {j['throughput']:,.0f} it·seed/s "
-              f"({j['seconds']:.3f} s; compile+first {j['first_s']:.1f} s"
-              + (f"; run() {j['run_seconds']:.2f} s" if j.get("run_seconds") else "")
-              + f"), NumPy {ref['throughput']:,.0f} it·seed/s ({ref['seconds']:.3f} s), ratio "
-              f"{row['ratio']:.1f}" + (f"  [{j['error'][:100]}]" if j.get("error") else ""),
-              flush=True)
+        print(f"O={o:<2} D={d:<2} N={n:<2} seeds={s:<3}: JAX run() {j['run_throughput']:,.0f} "
+              f"it·seed/s ({j['run_seconds']:.3f} s; exec {j['exec_seconds']:.3f} s; compile+first "
+              f"{j['first_s']:.1f} s), NumPy {ref['throughput']:,.0f} it·seed/s "
+              f"({ref['seconds']:.3f} s), ratio {row['ratio']:.1f}"
+              + (f"  [{j['error'][:100]}]" if j.get("error") else ""), flush=True)
         write_json_atomic(out, record)  # partial results survive an interrupt
     print()
-    print(f"{iterations} iterations. JAX exec: the runner's compiled functions, timed on a second "
-          "call; run(): a second full `run` call (fresh Experiment; re-traces, executable from "
-          "the compilation cache). O = 1 is REPS (hireps.reps); O = 20 HiREPS, its ratios are "
-          "against the 1-option NumPy REPS reference (no NumPy HiREPS).")
+    print(f"{iterations} iterations. JAX run(): a second `run` call (fresh Experiment, after "
+          "one to compile); exec: the runner's compiled init + chunk alone. O = 1 is REPS "
+          "(hireps.reps); O = 20 HiREPS, its ratios are against the 1-option NumPy REPS "
+          "reference (there is no NumPy HiREPS).")
     print_table(rows)
     at100 = [r for r in rows if r["seeds"] == 100 and r["options"] == 1]
     if at100:
         lo = min(r["ratio"] for r in at100)
-        print(f"\ntarget >= 20x at 100 seeds (REPS, 1 option, JAX exec): min ratio {lo:.1f}x -> "
-              + ("met" if lo >= 20 else "NOT met"))
-        runs = [r["run_ratio"] for r in at100 if r.get("run_ratio")]
-        if runs:
-            print(f"same through a whole run() call: min ratio {min(runs):.2f}x")
+        print(f"\ntarget >= 20x at 100 seeds (REPS, 1 option, run()): min ratio {lo:.1f}x, max "
+              f"{max(r['ratio'] for r in at100):.1f}x -> " + ("met" if lo >= 20 else "NOT met"))
     return rows
 
 
-def device_report(seeds_list, iterations, out: Path, run_call: bool = True) -> list:
+def device_report(seeds_list, iterations, out: Path) -> list:
     print("jax.devices():", jax.devices())
     task = envs.make("puddle")
     samples = 10
@@ -345,11 +339,11 @@ def device_report(seeds_list, iterations, out: Path, run_call: bool = True) -> l
     record = dict(meta=meta("device-report"), iterations=iterations, task="puddle",
                   options=2, samples=samples, hp=hp, results=rows)
     for s in seeds_list:
-        j = time_jax(task, learner, samples, s, iterations, hp, run_call)
+        j = time_jax(task, learner, samples, s, iterations, hp)
         rows.append(dict(seeds=s, jax=j))
-        print(f"puddle HiREPS O=2 N={samples} seeds={s}: exec {j['throughput']:,.0f} it·seed/s "
-              f"({j['seconds']:.3f} s for {iterations} iterations; compile+first {j['first_s']:.1f} s"
-              + (f"; run() {j['run_seconds']:.2f} s" if j.get("run_seconds") else "") + ")"
+        print(f"puddle HiREPS O=2 N={samples} seeds={s}: run() {j['run_throughput']:,.0f} "
+              f"it·seed/s ({j['run_seconds']:.3f} s for {iterations} iterations; exec "
+              f"{j['exec_seconds']:.3f} s; compile+first {j['first_s']:.1f} s)"
               + (f"  [{j['error'][:100]}]" if j.get("error") else ""), flush=True)
         write_json_atomic(out, record)
     return rows
@@ -371,16 +365,12 @@ def main(argv=None):
     ap.add_argument("--seeds", type=_ints, default=None,
                     help="seed counts (default 1,10,100; device report 1000,10000)")
     ap.add_argument("--iterations", type=int, default=None, help=f"timed iterations (default {ITERATIONS})")
-    ap.add_argument("--no-run-call", action="store_true",
-                    help="skip timing a whole second run() call (saves a re-trace per config)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_episodic.json")
     args = ap.parse_args(argv)
-    run_call = not args.no_run_call
-    if run_call:
+    if getattr(runner, "compiled", None) is None:
         enable_compilation_cache()
     if args.device_report:
-        device_report(args.seeds or (1000, 10000), args.iterations or ITERATIONS, args.out,
-                      run_call)
+        device_report(args.seeds or (1000, 10000), args.iterations or ITERATIONS, args.out)
         print(f"wrote {args.out}")
         return
     base = QUICK if args.quick else dict(options=OPTIONS, dims=ACTION_DIMS, samples=SAMPLES,
@@ -389,7 +379,7 @@ def main(argv=None):
         args.options or base["options"], args.dims or base["dims"],
         args.samples or base["samples"], args.seeds or base["seeds"],
         args.iterations or base["iterations"], args.out,
-        "quick" if args.quick else "grid", run_call,
+        "quick" if args.quick else "grid",
     )
     print(f"wrote {args.out}")
 
