@@ -103,6 +103,22 @@ def _feasible_kappa(problem: DualProblem):
     return jnp.where(jnp.isfinite(problem.kappa), raised, problem.kappa)
 
 
+def measures(problem: DualProblem, eta, xi, theta):
+    """The weights of eq. 2.16 at (η, ξ, θ) and what they achieve.
+
+    Returns (log w normalised over all (i, o), KL(w || q p̃), -Σ w log p̃, finite)."""
+    xi = jnp.where(_entropy_on(problem), xi, 0.0)
+    z = _logits(problem, eta, xi, theta)
+    log_w = z - logsumexp(z)
+    w = jnp.exp(log_w)
+    log_n = jnp.log(jnp.sum(problem.mask))
+    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
+    kl = jnp.sum(jnp.where(problem.valid, w * (log_w + log_n - lp), 0.0))
+    ent = -jnp.sum(jnp.where(problem.valid, w * lp, 0.0))
+    finite = jnp.all(jnp.isfinite(jnp.where(problem.valid, log_w, 0.0))) & jnp.isfinite(eta)
+    return log_w, kl, ent, finite
+
+
 def _constraints_met(problem: DualProblem, w, kl, ent, eta, xi, tol=1e-3):
     """The optimality conditions of the dual, checked on the weights themselves.
 
@@ -265,15 +281,8 @@ def solve(
         std_problem = std_problem._replace(
             kappa=jnp.where(fallback, jnp.inf, std_problem.kappa)
         )
-    z = _logits(std_problem, eta, xi, theta)
-    log_w = z - logsumexp(z)
-    w = jnp.exp(log_w)
-    n = jnp.sum(problem.mask)
-    lp = jnp.where(problem.valid, problem.log_resp, 0.0)
-    kl = jnp.sum(jnp.where(problem.valid, w * (log_w + jnp.log(n) - lp), 0.0))
-    ent = -jnp.sum(jnp.where(problem.valid, w * lp, 0.0))
-    finite = jnp.all(jnp.isfinite(jnp.where(problem.valid, log_w, 0.0))) & jnp.isfinite(eta)
-    converged = converged | _constraints_met(std_problem, w, kl, ent, eta, xi)
+    log_w, kl, ent, finite = measures(std_problem, eta, xi, theta)
+    converged = converged | _constraints_met(std_problem, jnp.exp(log_w), kl, ent, eta, xi)
     # back to reward units: R = mean + scale R̃ ⇒ η, ξ, θ scale by `scale`
     # (the mean only shifts the normaliser, which cancels in the weights)
     unscaled = std_problem._replace(rewards=problem.rewards)

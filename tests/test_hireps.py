@@ -21,23 +21,6 @@ REPS = hireps.reps(1, samples_per_iteration=10, init_mean=(-1.0,))  # start ≈ 
 SEEDS = np.arange(5)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def compile_once():
-    """`runner.run` builds a new `BatchedRun` per call, which retraces and recompiles; reuse
-    one per (equal) experiment so each program compiles once here. The computation is the same."""
-    cache = {}
-    original = runner.BatchedRun
-
-    def cached(experiment):
-        if experiment not in cache:
-            cache[experiment] = original(experiment)
-        return cache[experiment]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(runner, "BatchedRun", cached)
-        yield
-
-
 @pytest.fixture(scope="module")
 def reps_run():
     exp = runner.Experiment(QUADRATIC, REPS, REPS.samples_per_iteration)

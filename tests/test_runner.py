@@ -64,24 +64,6 @@ def _pick_seeds():
     raise AssertionError("no suitable seeds")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def compile_once():
-    """`runner.run` builds a new `BatchedRun` per call, which retraces and recompiles; reuse
-    one per (equal) experiment so each (shape, chunk length) program compiles once here.
-    The computation is the same; resumed runs in a new process would recompile it."""
-    cache = {}
-    original = runner.BatchedRun
-
-    def cached(experiment):
-        if experiment not in cache:
-            cache[experiment] = original(experiment)
-        return cache[experiment]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(runner, "BatchedRun", cached)
-        yield
-
-
 @pytest.fixture(scope="module")
 def seeds():
     return _pick_seeds()
