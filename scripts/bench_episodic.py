@@ -5,7 +5,8 @@ JAX side: the runner of hireps_jax/experiment/runner.py with a fresh
 all seeds vmapped, the iterations one `lax.scan` (chunk = iterations). 1 option
 is REPS (`hireps.reps`: O = 1, entropy bound off), 20 options HiREPS with the
 relative entropy bound (κ = 0.9) and random initial option means. Timed after
-compilation, on a second run of the same iterations:
+compilation, on a second run of the same iterations (short runs are repeated for
+up to 0.5 s and the fastest is kept, on both sides):
   run()  `run(...)` with a fresh `Experiment`, once to compile, then the timed
          second call (the runner keeps the compiled functions of an equal
          experiment; should it not, a throw-away persistent compilation cache
@@ -18,9 +19,11 @@ one iteration at a time in Python: Gaussian N(μ, Σ) with full covariance, the
 REPS dual g(η) = ηε + η log 1/N Σ exp(R_i/η) minimised by
 scipy.optimize.minimize(method="L-BFGS-B") with η > 0 and the analytic
 gradient, and the weighted ML update of μ and Σ (with the same covariance
-safeguards as the JAX sub-policy fit). For 20 options the ratio is taken against
-the 1-option NumPy reference with the same D, N and seeds (there is no
-NumPy HiREPS here).
+safeguards as the JAX sub-policy fit); BLAS single-threaded (OPENBLAS_NUM_THREADS
+= 1 unless set: threaded OpenBLAS made each tiny scipy call several times slower
+on a busy 2-core machine). For 20 options the ratio is taken against the
+1-option NumPy reference with the same D, N and seeds (there is no NumPy HiREPS
+here).
 
     .venv/bin/python scripts/bench_episodic.py --quick            # small subset
     .venv/bin/python scripts/bench_episodic.py                    # full grid
@@ -88,6 +91,18 @@ def jax_hp(learner, options: int, init_std: float = INIT_STD, init_mean_std: flo
     return hp
 
 
+def _repeat(timed_call, budget: float = 0.5, most: int = 5):
+    """Call `timed_call() -> (seconds, result)` until `budget` seconds or `most`
+    calls are spent; the fastest call (short runs are noisy on a shared machine)."""
+    best, result, spent, calls = float("inf"), None, 0.0, 0
+    while calls < most and (calls == 0 or spent < budget):
+        seconds, res = timed_call()
+        if seconds < best:
+            best, result = seconds, res
+        spent, calls = spent + seconds, calls + 1
+    return best, result
+
+
 def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict) -> dict:
     """Throughput of the runner after compilation, two ways.
 
@@ -110,7 +125,7 @@ def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict)
         return time.perf_counter() - t0, metrics
 
     first, _ = run_once()
-    seconds, metrics = run_once()
+    seconds, metrics = _repeat(run_once)
     result.update(first_s=first, run_seconds=seconds, run_throughput=iterations * seeds / seconds)
 
     cached = getattr(runner, "compiled", None)  # the runner's cache of compiled experiments
@@ -125,9 +140,13 @@ def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict)
 
     if cached is None:
         execute()  # compiles (from the persistent cache)
-    t0 = time.perf_counter()
-    out = execute()
-    exec_s = time.perf_counter() - t0
+
+    def exec_once():
+        t0 = time.perf_counter()
+        res = execute()
+        return time.perf_counter() - t0, res
+
+    exec_s, out = _repeat(exec_once)
     result.update(exec_seconds=exec_s, exec_throughput=iterations * seeds / exec_s)
     metrics = metrics if metrics is not None else out
     result["final_reward_eval"] = float(np.mean(metrics["reward_eval"][..., -1]))
@@ -298,7 +317,9 @@ def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -
         j = time_jax(task, learner, n, s, iterations, jax_hp(learner, o))
         key = (d, n, s)
         if key not in numpy_cache:
-            numpy_cache[key] = numpy_reps(d, n, s, iterations)
+            numpy_cache[key] = _repeat(
+                lambda d=d, n=n, s=s: (lambda r: (r["seconds"], r))(numpy_reps(d, n, s, iterations))
+            )[1]
         ref = numpy_cache[key]
         row = dict(
             options=o, action_dim=d, samples=n, seeds=s,

@@ -14,11 +14,11 @@ Problem families (N = 30 samples, all valid):
 
   reps       O = 1, entropy bound off (κ̃ = ∞);
   separated  HiREPS, 2..5 active options (of 5) with well-separated
-             responsibilities (p̃ of the generating option ≈ 0.9+), relative
+             responsibilities (p̃ of the generating option ≈ 0.8–0.99), relative
              entropy bound κ̃ = κ E_q[H(p̃)] with κ ~ U[0.6, 0.9];
   overlap    HiREPS, 2..5 active options with nearly uniform responsibilities
              (logit noise 0.01..0.5): the entropy bound is hard or infeasible
-             within the KL bound, `solve` is expected to fall back.
+             within the KL bound; `solve` has to raise κ̃ or fall back.
 
 each without value features and with dv = 3 (rewards depend linearly on φ);
 rewards are scaled by 1e-3, 1e-1, 1, 1e2, 1e4. ε ~ U[0.2, 1] < log N - log 2,
@@ -126,7 +126,11 @@ def make_batch(family: str, dv: int, scale: float, batch: int, rng: np.random.Ge
 
 
 def _measures(problem: dual.DualProblem, eta, xi, theta):
-    """KL(p || q p̃) and -Σ w log p̃ of the weights of eq. 2.16 at (η, ξ, θ)."""
+    """KL(p || q p̃), -Σ w log p̃ and finiteness of the weights of eq. 2.16 at (η, ξ, θ)
+    (`dual.measures`, where the module has it)."""
+    if hasattr(dual, "measures"):
+        _, kl, ent, finite = dual.measures(problem, eta, xi, theta)
+        return kl, ent, finite
     xi = jnp.where(jnp.isfinite(problem.kappa), xi, 0.0)
     z = dual._logits(problem, eta, xi, theta)
     log_w = z - logsumexp(z)
@@ -453,12 +457,12 @@ def markdown(rows, meta, scales) -> str:
         "*fallback* counts the problems where `solve` would drop the entropy bound "
         "(not converged, or ξ > 0.99 ξ_max with ξ_max = 1e3 in reward units here).",
         "- families: **reps** (O = 1, κ̃ = ∞); **separated** (2..5 active options of 5, "
-        "p̃ of the generating option ≈ 0.9+, κ̃ = κ E_q[H(p̃)], κ ~ U[0.6, 0.9]); "
+        "p̃ of the generating option ≈ 0.8–0.99, κ̃ = κ E_q[H(p̃)], κ ~ U[0.6, 0.9]); "
         "**overlap** (2..5 options, logit noise 0.01..0.5, κ = 0.9: hard or infeasible).",
         "- rewards `scale · (φᵀβ - |u|²)`, u ~ N(0, I₂), φ, β ~ N(0, I_dv) (dv = 0: no value "
         "features); ε ~ U[0.2, 1] < log N - log 2, so the KL bound binds in every problem "
         "(without it the optimum puts all weight on at most two (i, o) pairs, KL ≥ log N - log 2).",
-        "- columns: *iters* mean/max (`solve`: both runs when it fell back); *fail*: not "
+        "- columns: *iters* mean/max, as the solver reports them; *fail*: not "
         "converged (solver's own test) or non-finite; *silent*: converged by the solver's "
         "test yet |KL - ε| > 1e-3 or entropy > κ̃ + 1e-3; *KL=ε*: |KL - ε| ≤ 1e-3; *KL≤ε*: "
         "KL ≤ ε + 1e-3; *ent≤κ̃*: entropy ≤ κ̃ + 1e-3 among the *n* problems with the bound "
