@@ -63,13 +63,19 @@ def _logits(problem: DualProblem, eta, xi, theta):
     return jnp.where(problem.valid, z, -jnp.inf)
 
 
-def _bisect_eta(problem: DualProblem, gain, steps: int = 40):
+BISECTION_STEPS = 40
+
+
+def _bisect_eta(problem: DualProblem, gain, steps: int = BISECTION_STEPS):
     """REPS over the pairs (i, o) with reference q p̃ and per-pair return `gain`:
     w ∝ p̃ exp(gain / η). KL(w) falls as η grows; bisection on log η finds
     KL = ε (η stays at its lower end if even the greedy weights are within ε).
     Returns (log η, log w, KL)."""
     lp = jnp.where(problem.valid, problem.log_resp, 0.0)
     log_n = jnp.log(jnp.sum(problem.mask))
+    # shifting the gain cancels in the normalisation and keeps z small in float32
+    gain = gain - jnp.max(jnp.where(problem.valid, gain, -jnp.inf))
+    gain = jnp.where(problem.valid, gain, 0.0)
 
     def weights(log_eta):
         z = jnp.where(problem.valid, lp + gain * jnp.exp(-log_eta), -jnp.inf)
@@ -99,8 +105,11 @@ def _feasible_kappa(problem: DualProblem):
     lp = jnp.where(problem.valid, problem.log_resp, 0.0)
     h_q = -jnp.sum(jnp.where(problem.valid, jnp.exp(lp) * lp, 0.0)) / jnp.sum(problem.mask)
     h_min = min_entropy(problem)
-    raised = jnp.maximum(problem.kappa, h_min + 0.1 * jnp.maximum(h_q - h_min, 0.0))
-    return jnp.where(jnp.isfinite(problem.kappa), raised, problem.kappa)
+    room = h_q - h_min
+    raised = jnp.maximum(problem.kappa, h_min + 0.1 * jnp.maximum(room, 0.0))
+    # identical options: no reweighting changes the entropy, the bound is void
+    void = room <= 1e-4 * (1.0 + h_q)
+    return jnp.where(jnp.isfinite(problem.kappa) & ~void, raised, jnp.inf)
 
 
 def measures(problem: DualProblem, eta, xi, theta):
@@ -180,14 +189,16 @@ def _solve_optax(problem, maxiter, tol):
 
     on = _entropy_on(problem)
 
-    def raw_error(x):
-        eta, xi, theta = unpack(x)
-        g_eta, g_xi, g_theta = jax.grad(lambda e, k, t: dual_value(problem, e, k, t), (0, 1, 2))(
-            eta, xi, theta
-        )
+    def raw_error(x, grad_x):
+        """Projected gradient norm in (η, ξ, θ) from the gradient in x (chain rule)."""
+        eta, xi, _ = unpack(x)
+        d_eta = eta * (1.0 - jnp.tanh(x[0] / LOG_BOUND) ** 2)
+        d_xi = xi * (1.0 - xi / XI_MAX)
+        g_eta = grad_x[0] / jnp.maximum(d_eta, 1e-30)
+        g_xi = grad_x[1] / jnp.maximum(d_xi, 1e-30)
         at_bound = ((xi < 1e-6) & (g_xi > 0)) | ((xi > 0.999 * XI_MAX) & (g_xi < 0)) | ~on
         g_xi = jnp.where(at_bound, 0.0, g_xi)
-        return jnp.sqrt(g_eta**2 + g_xi**2 + jnp.sum(g_theta**2))
+        return jnp.sqrt(g_eta**2 + g_xi**2 + jnp.sum(grad_x[2:] ** 2))
 
     dv = problem.phi.shape[1]
     x0 = jnp.zeros((2 + dv,), problem.rewards.dtype).at[1].set(-jnp.log(XI_MAX))  # ξ ≈ 1
@@ -201,14 +212,18 @@ def _solve_optax(problem, maxiter, tol):
         updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=f)
         return optax.apply_updates(x, updates), state
 
+    def masked_grad(state):
+        grad = otu.tree_get(state, "grad")
+        return jnp.where(on, grad, grad.at[1].set(0.0))
+
     def cond(carry):
         x, state = carry
         count = otu.tree_get(state, "count")
-        err = raw_error(x)
+        err = raw_error(x, masked_grad(state))
         return (count == 0) | ((count < maxiter) & (err >= tol) & jnp.isfinite(err))
 
     x, state = jax.lax.while_loop(cond, body, (x0, opt.init(x0)))
-    return unpack(x), otu.tree_get(state, "count"), raw_error(x) < ACCEPT * tol
+    return unpack(x), otu.tree_get(state, "count"), raw_error(x, masked_grad(state)) < ACCEPT * tol
 
 
 def _solve_lbfgsb(problem, maxiter, tol):
@@ -252,10 +267,13 @@ def solve(
     first raised to what the KL bound allows, κ̃' = max(κ̃, H_min + 0.1 (H_q -
     H_min)) with H_min from `min_entropy` and H_q the entropy under q: the
     update then separates the options as far as it may (`kappa` in the
-    solution). Should the solve still fail, or ξ sit at its bound ξ_max, the
-    update falls back to KL-bounded weights without the entropy bound (η by
-    bisection so that KL = ε, θ = 0) and `entropy_fallback` says so.
-    `entropy=False` (static) skips the entropy term altogether (REPS, κ = ∞).
+    solution). Where H_q ≈ H_min (identical options) the bound is void and
+    dropped for that update (`kappa` = ∞). Should the solve still fail, or ξ
+    sit at its bound ξ_max, the update falls back to KL-bounded weights
+    without the entropy bound (η by bisection so that KL = ε, θ = 0) and
+    `entropy_fallback` says so. `entropy=False` (static) skips the entropy term
+    altogether (REPS, κ = ∞); with no value features either, η is the only
+    variable and is found by bisection on ∂g/∂η = ε - KL (no iterative solver).
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown dual solver {solver!r}; allowed: {sorted(SOLVERS)}")
@@ -266,7 +284,14 @@ def solve(
     else:
         std_problem = std_problem._replace(kappa=_feasible_kappa(std_problem))
     kappa_used = std_problem.kappa
-    (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol)
+    if not entropy and problem.phi.shape[1] == 0:
+        # only η is free: ∂g/∂η = ε - KL, so the minimum is the root KL = ε
+        rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
+        log_eta, _, kl0 = _bisect_eta(std_problem, rewards)
+        eta, xi, theta = jnp.exp(log_eta), jnp.float32(0.0), jnp.zeros((0,))
+        iterations, converged = jnp.int32(BISECTION_STEPS), kl0 <= std_problem.epsilon + 1e-3
+    else:
+        (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol)
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
     if entropy:

@@ -314,7 +314,8 @@ def test_kl_bound_does_not_bind_beyond_log_n(name):
 @pytest.mark.parametrize("name", SOLVERS)
 def test_infeasible_entropy_bound_falls_back_to_kl_only(name):
     """Near-identical responsibilities: every reweighting keeps -Σ w log p̃ ≈ log 3, so
-    κ̃ = ½ log 3 is infeasible; the update drops the entropy bound and says so."""
+    κ̃ = ½ log 3 is infeasible and leaves no room: the update drops the entropy bound
+    (void, `kappa` = ∞, or a failed bounded solve, `entropy_fallback`)."""
     rng = np.random.default_rng(11)
     p = 1.0 / O + 1e-4 * rng.standard_normal((N, O))
     pr = make_problem(11, eps=0.5)
@@ -322,7 +323,7 @@ def test_infeasible_entropy_bound_falls_back_to_kl_only(name):
     pr["kappa"] = 0.5 * np.log(O)
     sol = solver(name)(to_jax(pr))
     w = weights(sol)
-    assert bool(sol.entropy_fallback)
+    assert bool(sol.entropy_fallback) or np.isinf(float(sol.kappa))
     assert np.all(np.isfinite(np.asarray(sol.log_weights))) and np.all(np.isfinite(w))
     assert abs(w.sum() - 1.0) < 1e-5 and float(sol.xi) == 0.0
     kl = np.sum(w * (np.log(w) + np.log(N) - pr["lp"]))
@@ -331,6 +332,30 @@ def test_infeasible_entropy_bound_falls_back_to_kl_only(name):
     # the fallback weights are eq. 2.16 without the entropy term (ξ = 0) at the returned η, θ
     _, _, w_ref, _, _ = np_terms(pr, float(sol.eta), 0.0, np.asarray(sol.theta, np.float64))
     np.testing.assert_allclose(w, w_ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", SOLVERS)
+def test_infeasible_entropy_bound_is_raised_to_what_the_kl_bound_allows(name):
+    """Partly overlapping options: κ̃ below the lowest entropy reachable within ε is
+    raised to H_min + 0.1 (H_q - H_min), and the weights meet that raised bound."""
+    rng = np.random.default_rng(5)
+    p = 1.0 / O + 0.05 * rng.standard_normal((N, O))
+    pr = make_problem(5, eps=0.5)
+    pr["lp"] = np.log(np.abs(p) / np.abs(p).sum(1, keepdims=True))
+    pr["kappa"] = 0.1
+    problem = to_jax(pr)
+    h_min = float(dual.min_entropy(problem))
+    h_q = -np.sum(np.exp(pr["lp"]) * pr["lp"]) / N
+    assert 0.1 < h_min < h_q
+    raised = h_min + 0.1 * (h_q - h_min)
+    np.testing.assert_allclose(float(dual._feasible_kappa(problem)), raised, rtol=1e-4)
+    sol = solver(name)(problem)
+    if bool(sol.entropy_fallback):
+        assert np.isinf(float(sol.kappa)) and float(sol.xi) == 0.0
+    else:
+        np.testing.assert_allclose(float(sol.kappa), raised, rtol=1e-4)
+        assert float(sol.entropy) <= float(sol.kappa) + TOL
+        assert abs(float(sol.kl) - pr["eps"]) <= TOL
 
 
 def test_unknown_solver_names_the_allowed_ones():

@@ -109,7 +109,11 @@ class BatchedRun:
         )
 
     def init(self, seeds, hp) -> Carry:
-        return self._init(jnp.asarray(seeds, jnp.int32), _as_arrays(hp))
+        seeds = jnp.asarray(seeds, jnp.int32)
+        sharding = _seed_sharding(len(seeds))
+        if sharding is not None:  # split the seeds over the local devices
+            seeds = jax.device_put(seeds, sharding)
+        return self._init(seeds, _as_arrays(hp))
 
     def chunk(self, carry, hp, start: int, length: int):
         return self._chunk(carry, _as_arrays(hp), jnp.int32(start), length)
@@ -119,6 +123,16 @@ class BatchedRun:
 def compiled(experiment: Experiment) -> BatchedRun:
     """The compiled functions of an experiment, built once per (hashable) experiment."""
     return BatchedRun(experiment)
+
+
+def _seed_sharding(n_seeds: int):
+    """Shard the seed axis over the local devices when they divide it (e.g. the two
+    host devices of `--xla_force_host_platform_device_count=2` on a 2-core CPU)."""
+    devices = jax.local_devices()
+    if len(devices) < 2 or n_seeds % len(devices):
+        return None
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("seeds",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seeds"))
 
 
 def _as_arrays(hp):

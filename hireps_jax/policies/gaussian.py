@@ -35,11 +35,6 @@ def logpdf_batch(mu, gain, cov, contexts, actions):
     return jax.vmap(_logpdf_chol, in_axes=(0, None, 0))(means, chol, actions)
 
 
-def sample(key, mu, gain, cov, s):
-    chol = jnp.linalg.cholesky(cov)
-    return mu + gain @ s + chol @ jax.random.normal(key, mu.shape, dtype=mu.dtype)
-
-
 def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=1e-6):
     """Weighted maximum-likelihood fit of one sub-policy (eq. 2.7 with weights w_{i,o}).
 

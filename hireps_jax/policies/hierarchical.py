@@ -86,10 +86,10 @@ class HierarchicalPolicy:
         if forced is not None:
             use = (forced >= 0) & params.active[jnp.clip(forced, 0)]
             options = jnp.where(use, forced, options)
-        keys = jax.random.split(k_a, n)
-        actions = jax.vmap(
-            lambda k, o, s: gaussian.sample(k, params.mean[o], params.gain[o], params.cov[o], s)
-        )(keys, options, contexts)
+        chol = jnp.linalg.cholesky(params.cov)  # once per option, not per sample
+        noise = jax.random.normal(k_a, (n, self.action_dim))
+        means = params.mean[options] + jnp.einsum("nij,nj->ni", params.gain[options], contexts)
+        actions = means + jnp.einsum("nij,nj->ni", chol[options], noise)
         return actions, options
 
     def mean_action(self, params: PolicyParams, contexts):
