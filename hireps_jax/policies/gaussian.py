@@ -35,6 +35,9 @@ def logpdf_batch(mu, gain, cov, contexts, actions):
     return jax.vmap(_logpdf_chol, in_axes=(0, None, 0))(means, chol, actions)
 
 
+REL_FLOOR = 1e-5  # relative floor: condition number ≲ 1e5, so float32 Cholesky stays finite
+
+
 def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=1e-6):
     """Weighted maximum-likelihood fit of one sub-policy (eq. 2.7 with weights w_{i,o}).
 
@@ -42,7 +45,8 @@ def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=
     residual covariance. Two safeguards keep Σ full rank when the effective
     number of samples is below the action dimension (§2.8.4): a prior blend
     Σ = (n_eff Σ_ML + ν Σ_old) / (n_eff + ν), with n_eff = (Σw)² / Σw² the Kish
-    effective sample size and ν = `cov_prior`, and a floor `cov_floor`·I. An
+    effective sample size and ν = `cov_prior`, and a floor (`cov_floor` +
+    REL_FLOOR · tr Σ / d)·I, which keeps Σ well-conditioned in float32. An
     option whose weights are all zero keeps its old parameters.
 
     Args:
@@ -66,6 +70,8 @@ def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=
     cov_ml = resid.T @ (w[:, None] * resid)
     n_eff = 1.0 / jnp.maximum(jnp.sum(w**2), 1e-30)
     cov = (n_eff * cov_ml + cov_prior * cov_old) / (n_eff + cov_prior)
-    cov = 0.5 * (cov + cov.T) + cov_floor * jnp.eye(cov.shape[0], dtype=cov.dtype)
+    d = cov.shape[0]
+    floor = cov_floor + REL_FLOOR * jnp.trace(cov) / d
+    cov = 0.5 * (cov + cov.T) + floor * jnp.eye(d, dtype=cov.dtype)
     keep = lambda new, old: jnp.where(usable, new, old)  # noqa: E731
     return keep(mu, mu_old), keep(gain, gain_old), keep(cov, cov_old)
