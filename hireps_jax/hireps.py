@@ -182,7 +182,9 @@ class HiREPS:
         return HiREPSState(new, buffer, cursor, state.iteration + 1), info
 
     def _responsibilities(self, policy: PolicyParams, buffer: Buffer):
-        if self.assignment == "hard":
+        if self.n_options == 1:  # a single option is responsible for every sample
+            log_resp = jnp.zeros((buffer.valid.shape[0], 1))
+        elif self.assignment == "hard":
             onehot = jax.nn.one_hot(buffer.options, self.n_options, dtype=bool)
             log_resp = jnp.where(onehot, 0.0, -jnp.inf)
         else:

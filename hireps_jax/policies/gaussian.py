@@ -32,7 +32,10 @@ def logpdf_batch(mu, gain, cov, contexts, actions):
     """log N(a_i | μ + F s_i, Σ) for all N samples of one option -> (N,)."""
     chol = jnp.linalg.cholesky(cov)
     means = mu[None, :] + contexts @ gain.T
-    return jax.vmap(_logpdf_chol, in_axes=(0, None, 0))(means, chol, actions)
+    z = solve_triangular(chol, (actions - means).T, lower=True)  # one solve, N right-hand sides
+    d = actions.shape[-1]
+    half_logdet = jnp.sum(jnp.log(jnp.diagonal(chol)))
+    return -0.5 * jnp.sum(z**2, axis=0) - half_logdet - 0.5 * d * jnp.log(2 * jnp.pi)
 
 
 REL_FLOOR = 1e-5  # relative floor: condition number ≲ 1e5, so float32 Cholesky stays finite
