@@ -38,8 +38,6 @@ import datetime
 import itertools
 import json
 import os
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -53,6 +51,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import hireps_jax  # noqa: E402,F401  (sets the XLA flags before jax starts)
+from hireps_jax.experiment import store  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
@@ -237,36 +236,14 @@ def numpy_reps(action_dim: int, samples: int, seeds: int, iterations: int,
 # --- reporting --------------------------------------------------------------------
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                             capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
-                                "hireps_jax", "envs"], cwd=ROOT, capture_output=True,
-                               text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return out.stdout.strip() + (" (dirty)" if dirty.strip() else "")
-
-
 def meta(mode: str) -> dict:
     nproc = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return dict(
         mode=mode,
         date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        commit=_git_commit(),
+        commit=store.git_commit(),
         nproc=nproc,
-        cpu=_cpu_model(),
+        cpu=store.cpu_model(),
         jax=jax.__version__,
         numpy=np.__version__,
         scipy=scipy.__version__,

@@ -53,6 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import hireps_jax  # noqa: E402,F401  (sets the XLA flags before jax starts)
+from hireps_jax.experiment import store  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -261,16 +262,6 @@ def summarise(out: dict, problem: dual.DualProblem, family: str, scale: float):
 
 
 # --- report -----------------------------------------------------------------------
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _git_commit() -> str:
@@ -595,7 +586,7 @@ def main(argv=None):
     meta = dict(
         quick=args.quick,
         nproc=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        cpu=_cpu_model(),
+        cpu=store.cpu_model(),
         platform=platform.platform(terse=True),
         jax=jax.__version__,
         backend=jax.default_backend(),

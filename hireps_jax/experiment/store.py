@@ -22,7 +22,6 @@ from pathlib import Path
 
 import jax
 import numpy as np
-import tomli_w
 
 PACKAGES = ("jax", "jaxlib", "optax", "jaxopt", "evosax", "chex", "numpy", "scipy", "mujoco", "mujoco-mjx")
 
@@ -46,6 +45,8 @@ def write_json(path: Path, obj) -> None:
 
 
 def write_toml(path: Path, obj: dict) -> None:
+    import tomli_w  # only needed here (keeps the runner importable without it)
+
     atomic_write_bytes(path, tomli_w.dumps(_drop_none(obj)).encode())
 
 
