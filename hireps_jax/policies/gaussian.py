@@ -5,7 +5,6 @@ Functions act on one option; vmap over the option axis for all of them.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve, solve_triangular
 
