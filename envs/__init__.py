@@ -80,12 +80,15 @@ def _register_builtin() -> None:
     from envs.puddle import PuddleWorld
     from envs.reaching import PlanarReaching
     from envs.tetherball import PlanarTetherball
+    from envs.viapoint import ViaPointEpisodic, ViaPointSequencing
 
     register("bimodal", BimodalBandit)
     register("quadratic", QuadraticBandit)
     register("puddle", PuddleWorld)
     register("tetherball-planar", PlanarTetherball)
     register("reaching", PlanarReaching)
+    register("viapoint-seq", ViaPointSequencing)
+    register("viapoint", ViaPointEpisodic)
 
 
 _register_builtin()

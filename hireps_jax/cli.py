@@ -35,7 +35,7 @@ def _execute(config_path: Path, sweep: dict, seeds: Optional[int], out: Optional
     import tomllib
 
     from hireps_jax.experiment import config, plots, sweep as sweeps
-    from hireps_jax.experiment.runner import SolverError
+    from hireps_jax.experiment.runner import PhysicsError, SolverError
 
     try:
         cfg = config.load(config_path)
@@ -45,7 +45,7 @@ def _execute(config_path: Path, sweep: dict, seeds: Optional[int], out: Optional
         base = base or tomllib.loads(config_path.read_text())
         _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base)
         png = plots.plot_runs([out])
-    except (config.ConfigError, SolverError, ValueError) as err:
+    except (config.ConfigError, SolverError, PhysicsError, ValueError) as err:
         _fail(err)
     typer.echo(f"wrote {out} ({record['wall_time_s']:.1f} s); plot: {png}")
 

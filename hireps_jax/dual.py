@@ -8,7 +8,15 @@ returns R_i and value features φ_i = φ(s_i):
 
     w_{io} ∝ p̃_{io}^{1+ξ/η} exp((R_i - θᵀφ_i)/η)                     (2.16)
 
-REPS is the case O = 1 with the entropy term off (ξ ≡ 0). All sums run in log
+REPS is the case O = 1 with the entropy term off (ξ ≡ 0). With successor
+features φ'_i (`phi_next`, a sample-based transition model, §2.8.3) the same code
+is the infinite-horizon dual A.29 (φ'_i = γ φ(s'_i) + (1-γ) φ̂_0, eq. 2.22-2.25):
+
+    g(η, ξ, θ) = η log 1/N Σ_{i,o} p̃_{io}^{1+ξ/η} exp((R_i + θᵀφ'_i - θᵀφ_i)/η)
+                 + η ε + ξ κ̃                                          (A.29)
+
+and, with one θ per stage, one term of the time-indexed dual A.26
+(`hireps_jax.dual_stages`). All sums run in log
 space. Returns are standardised ((R - mean)/std over the valid samples) before
 the dual is minimised: the weights are invariant to an affine map of R when η,
 θ, ξ scale with it, so this makes the solver's problem independent of the reward
@@ -40,6 +48,8 @@ class DualProblem(NamedTuple):
     mask: jax.Array
     epsilon: jax.Array
     kappa: jax.Array  # absolute bound κ̃; +inf switches the entropy term off
+    # φ'_i of the successor state (N, dv); None: episodic, φ' ≡ φ̂ (A.15)
+    phi_next: jax.Array | None = None
 
 
 class DualSolution(NamedTuple):
@@ -56,8 +66,21 @@ class DualSolution(NamedTuple):
     entropy_fallback: jax.Array  # the solve with the entropy bound failed; bound dropped
 
 
-def _logits(problem: DualProblem, eta, xi, theta):
+def _phi_hat(problem: DualProblem):
+    m = problem.mask
+    return jnp.sum(problem.phi * m[:, None], axis=0) / jnp.sum(m)
+
+
+def _advantage(problem: DualProblem, theta, theta_next=None):
+    """R_i + θ'ᵀφ'_i - θᵀφ_i (θ' = θ unless a later stage's is given); episodic: R_i - θᵀφ_i."""
     adv = problem.rewards - problem.phi @ theta
+    if problem.phi_next is None:
+        return adv
+    return adv + problem.phi_next @ (theta if theta_next is None else theta_next)
+
+
+def _logits(problem: DualProblem, eta, xi, theta, theta_next=None):
+    adv = _advantage(problem, theta, theta_next)
     lp = jnp.where(problem.valid, problem.log_resp, 0.0)
     z = (1.0 + xi / eta) * lp + adv[:, None] / eta
     return jnp.where(problem.valid, z, -jnp.inf)
@@ -112,12 +135,12 @@ def _feasible_kappa(problem: DualProblem):
     return jnp.where(jnp.isfinite(problem.kappa) & ~void, raised, jnp.inf)
 
 
-def measures(problem: DualProblem, eta, xi, theta):
+def measures(problem: DualProblem, eta, xi, theta, theta_next=None):
     """The weights of eq. 2.16 at (η, ξ, θ) and what they achieve.
 
     Returns (log w normalised over all (i, o), KL(w || q p̃), -Σ w log p̃, finite)."""
     xi = jnp.where(_entropy_on(problem), xi, 0.0)
-    z = _logits(problem, eta, xi, theta)
+    z = _logits(problem, eta, xi, theta, theta_next)
     log_w = z - logsumexp(z)
     w = jnp.exp(log_w)
     log_n = jnp.log(jnp.sum(problem.mask))
@@ -128,39 +151,44 @@ def measures(problem: DualProblem, eta, xi, theta):
     return log_w, kl, ent, finite
 
 
-def _constraints_met(problem: DualProblem, w, kl, ent, eta, xi, tol=1e-3):
-    """The optimality conditions of the dual, checked on the weights themselves.
+def _constraints_met(problem: DualProblem, kl, ent, eta, xi, tol=1e-3):
+    """The optimality conditions of the dual in η and ξ, checked on the weights.
 
-    ∇g = 0 means: KL = ε (or η at its lower end with KL ≤ ε), entropy ≤ κ̃ with
-    equality unless ξ = 0, and Σ_{i,o} w φ_i = φ̂. A solve that stops at its
-    iteration limit with these met within `tol` has found the solution.
+    ∂g/∂η = 0 and ∂g/∂ξ = 0 mean: KL = ε (or η at its lower end with KL ≤ ε),
+    and entropy ≤ κ̃ with equality unless ξ = 0. A solve that stops at its
+    iteration limit with these met within `tol` (and ∇_θ g ≈ 0, `_matched`) has
+    found the solution.
     """
     eps = problem.epsilon
     kl_ok = (kl <= eps + tol) & ((jnp.abs(kl - eps) <= tol) | (eta <= 2 * jnp.exp(-LOG_BOUND)))
     on = _entropy_on(problem)
     kappa = jnp.where(on, problem.kappa, 0.0)
     ent_ok = ~on | ((ent <= kappa + tol) & ((jnp.abs(ent - kappa) <= tol) | (xi <= 1e-4)))
-    m = problem.mask
-    phi_hat = jnp.sum(problem.phi * m[:, None], axis=0) / jnp.sum(m)
-    resid = jnp.sum(w, axis=1) @ problem.phi - phi_hat
-    scale = 1.0 + jnp.max(jnp.abs(problem.phi * m[:, None]), initial=0.0)
-    match_ok = jnp.max(jnp.abs(resid), initial=0.0) <= 10 * tol * scale
-    return kl_ok & ent_ok & match_ok
+    return kl_ok & ent_ok
+
+
+def _matched(grad_theta, phi, mask, tol=1e-3):
+    """∇_θ g ≈ 0: the feature-matching constraints (A.7, 2.19, 2.23) hold."""
+    scale = 1.0 + jnp.max(jnp.abs(phi * mask[..., None]), initial=0.0)
+    return jnp.max(jnp.abs(grad_theta), initial=0.0) <= 10 * tol * scale
 
 
 def _entropy_on(problem):
     return jnp.isfinite(problem.kappa)
 
 
-def dual_value(problem: DualProblem, eta, xi, theta):
-    """g(η, ξ, θ) of eq. A.15 (ξ is ignored when κ̃ = ∞)."""
+def dual_value(problem: DualProblem, eta, xi, theta, theta_next=None):
+    """g(η, ξ, θ) of eq. A.15, or of A.29 with `phi_next` (ξ is ignored when κ̃ = ∞).
+    `theta_next` (the next stage's θ, A.26) defaults to θ."""
     on = _entropy_on(problem)
     xi = jnp.where(on, xi, 0.0)
     n = jnp.sum(problem.mask)
-    phi_hat = jnp.sum(problem.phi * problem.mask[:, None], axis=0) / n
     kappa = jnp.where(on, problem.kappa, 0.0)
-    lse = logsumexp(_logits(problem, eta, xi, theta))
-    return eta * (lse - jnp.log(n)) + eta * problem.epsilon + theta @ phi_hat + xi * kappa
+    lse = logsumexp(_logits(problem, eta, xi, theta, theta_next))
+    value = eta * (lse - jnp.log(n)) + eta * problem.epsilon + xi * kappa
+    if problem.phi_next is None:
+        value = value + theta @ _phi_hat(problem)
+    return value
 
 
 def _standardise(problem: DualProblem):
@@ -173,76 +201,103 @@ def _standardise(problem: DualProblem):
     return problem._replace(rewards=rewards), mean, scale
 
 
-def _solve_optax(problem, maxiter, tol):
-    """L-BFGS (optax, zoom line search) on x = (≈log η, logit(ξ / ξ_max), θ).
+def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
+    """L-BFGS (optax, zoom line search) of value(η (K,), ξ (K,), θ (K, dv)) over
+    x = (≈log η, logit(ξ / ξ_max), θ); `on` (K,) says where the entropy term is.
 
     Stops on the projected gradient in the original variables (η, ξ, θ), so the
     tolerance means the same as for the bounded solver (|∂g/∂η| ≈ |KL - ε|).
+    Returns ((η, ξ, θ), iterations, converged).
     """
+    k = stages
 
     def unpack(x):
-        log_eta = LOG_BOUND * jnp.tanh(x[0] / LOG_BOUND)  # smooth bound, never a flat region
-        return jnp.exp(log_eta), XI_MAX * jax.nn.sigmoid(x[1]), x[2:]
+        log_eta = LOG_BOUND * jnp.tanh(x[:k] / LOG_BOUND)  # smooth bound, never a flat region
+        return jnp.exp(log_eta), XI_MAX * jax.nn.sigmoid(x[k : 2 * k]), x[2 * k :].reshape(k, dv)
 
     def f(x):
-        return dual_value(problem, *unpack(x))
+        return value(*unpack(x))
 
-    on = _entropy_on(problem)
+    def masked(grad):
+        return grad.at[k : 2 * k].set(jnp.where(on, grad[k : 2 * k], 0.0))
 
     def raw_error(x, grad_x):
         """Projected gradient norm in (η, ξ, θ) from the gradient in x (chain rule)."""
         eta, xi, _ = unpack(x)
-        d_eta = eta * (1.0 - jnp.tanh(x[0] / LOG_BOUND) ** 2)
+        d_eta = eta * (1.0 - jnp.tanh(x[:k] / LOG_BOUND) ** 2)
         d_xi = xi * (1.0 - xi / XI_MAX)
-        g_eta = grad_x[0] / jnp.maximum(d_eta, 1e-30)
-        g_xi = grad_x[1] / jnp.maximum(d_xi, 1e-30)
+        g_eta = grad_x[:k] / jnp.maximum(d_eta, 1e-30)
+        g_xi = grad_x[k : 2 * k] / jnp.maximum(d_xi, 1e-30)
         at_bound = ((xi < 1e-6) & (g_xi > 0)) | ((xi > 0.999 * XI_MAX) & (g_xi < 0)) | ~on
         g_xi = jnp.where(at_bound, 0.0, g_xi)
-        return jnp.sqrt(g_eta**2 + g_xi**2 + jnp.sum(grad_x[2:] ** 2))
+        return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(g_xi**2) + jnp.sum(grad_x[2 * k :] ** 2))
 
-    dv = problem.phi.shape[1]
-    x0 = jnp.zeros((2 + dv,), problem.rewards.dtype).at[1].set(-jnp.log(XI_MAX))  # ξ ≈ 1
+    x0 = jnp.zeros((2 * k + k * dv,), dtype).at[k : 2 * k].set(-jnp.log(XI_MAX))  # ξ ≈ 1
     opt = optax.lbfgs()
     value_and_grad = optax.value_and_grad_from_state(f)
 
     def body(carry):
         x, state = carry
-        value, grad = value_and_grad(x, state=state)
-        grad = jnp.where(on, grad, grad.at[1].set(0.0))
-        updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=f)
+        val, grad = value_and_grad(x, state=state)
+        grad = masked(grad)
+        updates, state = opt.update(grad, state, x, value=val, grad=grad, value_fn=f)
         return optax.apply_updates(x, updates), state
-
-    def masked_grad(state):
-        grad = otu.tree_get(state, "grad")
-        return jnp.where(on, grad, grad.at[1].set(0.0))
 
     def cond(carry):
         x, state = carry
         count = otu.tree_get(state, "count")
-        err = raw_error(x, masked_grad(state))
+        err = raw_error(x, masked(otu.tree_get(state, "grad")))
         return (count == 0) | ((count < maxiter) & (err >= tol) & jnp.isfinite(err))
 
     x, state = jax.lax.while_loop(cond, body, (x0, opt.init(x0)))
-    return unpack(x), otu.tree_get(state, "count"), raw_error(x, masked_grad(state)) < ACCEPT * tol
+    err = raw_error(x, masked(otu.tree_get(state, "grad")))
+    return unpack(x), otu.tree_get(state, "count"), err < ACCEPT * tol
 
 
-def _solve_lbfgsb(problem, maxiter, tol):
-    """jaxopt.LBFGSB on x = (η, ξ, θ) with η ∈ [e^-30, e^30], ξ ∈ [0, ξ_max]."""
+def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
+    """jaxopt.LBFGSB of value(η, ξ, θ) on x = (η, ξ, θ) with η ∈ [e^-30, e^30],
+    ξ ∈ [0, ξ_max] (ξ pinned to 0 where `on` is False)."""
+    k = stages
 
     def f(x):
-        return dual_value(problem, x[0], x[1], x[2:])
+        return value(x[:k], x[k : 2 * k], x[2 * k :].reshape(k, dv))
 
-    dv = problem.phi.shape[1]
-    dtype = problem.rewards.dtype
-    x0 = jnp.zeros((2 + dv,), dtype).at[0].set(1.0).at[1].set(1.0)
-    big = jnp.exp(LOG_BOUND)
-    lower = jnp.full((2 + dv,), -jnp.inf, dtype).at[0].set(jnp.exp(-LOG_BOUND)).at[1].set(0.0)
-    upper = jnp.full((2 + dv,), jnp.inf, dtype).at[0].set(big).at[1].set(XI_MAX)
+    n = 2 * k + k * dv
+    x0 = jnp.zeros((n,), dtype).at[: 2 * k].set(1.0)
+    x0 = x0.at[k : 2 * k].set(jnp.where(on, 1.0, 0.0))
+    lower = jnp.full((n,), -jnp.inf, dtype).at[:k].set(jnp.exp(-LOG_BOUND)).at[k : 2 * k].set(0.0)
+    upper = jnp.full((n,), jnp.inf, dtype).at[:k].set(jnp.exp(LOG_BOUND))
+    upper = upper.at[k : 2 * k].set(jnp.where(on, XI_MAX, 0.0))
     import jaxopt  # imported here: it is only needed for this solver
 
     solver = jaxopt.LBFGSB(fun=f, maxiter=maxiter, tol=tol)
     x, state = solver.run(x0, bounds=(lower, upper))
-    return (x[0], x[1], x[2:]), state.iter_num, state.error < ACCEPT * tol
+    return (x[:k], x[k : 2 * k], x[2 * k :].reshape(k, dv)), state.iter_num, state.error < ACCEPT * tol
+
+
+MINIMISERS = {"optax": _minimise_optax, "lbfgsb": _minimise_lbfgsb}
+
+
+def _solve_raw(name: str, problem: DualProblem, maxiter, tol, l2=0.0):
+    """One episodic/infinite-horizon dual minimised by `name`: ((η, ξ, θ), iterations, converged).
+    `l2` adds the ridge (l2/2)‖θ‖² (see `solve`)."""
+
+    def value(eta, xi, theta):
+        return dual_value(problem, eta[0], xi[0], theta[0]) + 0.5 * l2 * jnp.sum(theta**2)
+
+    on = _entropy_on(problem)[None]
+    (eta, xi, theta), it, conv = MINIMISERS[name](
+        value, 1, problem.phi.shape[1], on, maxiter, tol, problem.rewards.dtype
+    )
+    return (eta[0], xi[0], theta[0]), it, conv
+
+
+def _solve_optax(problem, maxiter, tol, l2=0.0):
+    return _solve_raw("optax", problem, maxiter, tol, l2)
+
+
+def _solve_lbfgsb(problem, maxiter, tol, l2=0.0):
+    return _solve_raw("lbfgsb", problem, maxiter, tol, l2)
 
 
 SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb}
@@ -254,8 +309,15 @@ def solve(
     maxiter: int = 200,
     tol: float = 1e-5,
     entropy: bool = True,
+    l2: float = 0.0,
 ):
     """Minimise the dual A.15 and return the weights of eq. 2.16 with diagnostics.
+
+    `l2` > 0 adds a ridge (l2/2)‖θ‖² on the value parameters (in standardised
+    reward units): the feature-matching constraint is then met up to λθ. With
+    successor features and few samples per feature the unregularised dual can
+    drift towards η → 0, ‖θ‖ → ∞ (a sample-based model lets V explain the
+    returns sample by sample); a small ridge keeps the minimum interior.
 
     `solver` is static: "optax" (optax.lbfgs on log η and a logistic ξ; the
     default) or "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ);
@@ -291,7 +353,7 @@ def solve(
         eta, xi, theta = jnp.exp(log_eta), jnp.float32(0.0), jnp.zeros((0,))
         iterations, converged = jnp.int32(BISECTION_STEPS), kl0 <= std_problem.epsilon + 1e-3
     else:
-        (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol)
+        (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol, l2)
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
     if entropy:
@@ -307,7 +369,9 @@ def solve(
             kappa=jnp.where(fallback, jnp.inf, std_problem.kappa)
         )
     log_w, kl, ent, finite = measures(std_problem, eta, xi, theta)
-    converged = converged | _constraints_met(std_problem, jnp.exp(log_w), kl, ent, eta, xi)
+    grad_theta = jax.grad(dual_value, argnums=3)(std_problem, eta, xi, theta) + l2 * theta
+    met = _constraints_met(std_problem, kl, ent, eta, xi)
+    converged = converged | (met & _matched(grad_theta, std_problem.phi, std_problem.mask))
     # back to reward units: R = mean + scale R̃ ⇒ η, ξ, θ scale by `scale`
     # (the mean only shifts the normaliser, which cancels in the weights)
     unscaled = std_problem._replace(rewards=problem.rewards)

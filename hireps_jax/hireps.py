@@ -53,12 +53,17 @@ class HiREPS:
       assignment: "soft" responsibilities or "hard" one-hot (Fig 2.10b).
       value_features: φ(s) for context matching (eq. 2.12-2.13); no constant.
       gating_features: φ_G(s) of the soft-max gating.
+      policy_features: φ_P(s), the sub-policies' input (None: s itself).
+      fixed_gating: keep the initial gating instead of refitting it.
+      init_gating: initial gating parameters (O × gating dim, nested tuples),
+        e.g. `policies.kmeans.box_gating` (Fig 2.17); None: uniform.
       prune_threshold, min_options: option pruning (§2.8.1).
       min_samples_per_option: each active option draws at least this many of
         the N samples of an iteration (§2.8.1).
       cov_prior, cov_floor: covariance safeguards of the sub-policy fit.
       init_mean: centre of the initial option means (length action_dim).
       solver, solver_maxiter, solver_tol: the dual minimiser.
+      value_l2: ridge on the value parameters θ (`dual.solve`'s l2).
     Traced hyperparameters (`hp`, vmappable): epsilon, kappa, init_std
     (initial sub-policy std), init_mean_std (std of the initial means, Σ_μ).
     """
@@ -72,6 +77,9 @@ class HiREPS:
     assignment: Literal["soft", "hard"] = "soft"
     value_features: F.Concat = F.Concat(())
     gating_features: F.Concat = F.Concat((F.Constant(),))
+    policy_features: F.Concat | None = None
+    fixed_gating: bool = False
+    init_gating: tuple[tuple[float, ...], ...] | None = None
     prune_threshold: float = 1e-4
     min_options: int = 1
     min_samples_per_option: int = 0
@@ -83,6 +91,7 @@ class HiREPS:
     solver: str = "optax"
     solver_maxiter: int = 200
     solver_tol: float = 1e-5
+    value_l2: float = 0.0
 
     def __post_init__(self):
         checks = [
@@ -102,6 +111,13 @@ class HiREPS:
                 f"samples_per_iteration = {self.samples_per_iteration}",
             ),
             (
+                self.init_gating is None
+                or (len(self.init_gating), len(self.init_gating[0]))
+                == (self.n_options, self.policy.gating_dim),
+                f"init_gating must be n_options × gating dim = {self.n_options} × "
+                f"{self.policy.gating_dim}",
+            ),
+            (
                 self.init_mean is None or len(self.init_mean) == self.action_dim,
                 f"init_mean must have action_dim = {self.action_dim} entries",
             ),
@@ -118,7 +134,8 @@ class HiREPS:
     @property
     def policy(self) -> HierarchicalPolicy:
         return HierarchicalPolicy(
-            self.n_options, self.action_dim, self.context_dim, self.gating_features
+            self.n_options, self.action_dim, self.context_dim, self.gating_features,
+            self.policy_features,
         )
 
     @property
@@ -131,6 +148,8 @@ class HiREPS:
     def init(self, key, hp) -> HiREPSState:
         mean = self.init_mean if self.init_mean is not None else (0.0,) * self.action_dim
         policy = self.policy.init(key, mean, hp["init_mean_std"], hp["init_std"])
+        if self.init_gating is not None:
+            policy = policy._replace(gating=jnp.asarray(self.init_gating, jnp.float32))
         b, ds, da = self.buffer_size, self.context_dim, self.action_dim
         buffer = Buffer(
             contexts=jnp.zeros((b, ds)),
@@ -159,7 +178,14 @@ class HiREPS:
 
     def tell(self, state: HiREPSState, contexts, actions, options, rewards, hp):
         buffer, cursor = _insert(state.buffer, state.cursor, contexts, actions, rewards, options)
-        old = state.policy
+        new, sol = self.update(state.policy, buffer, hp)
+        info = _diagnostics(sol, new, options, rewards, self.n_options)
+        return HiREPSState(new, buffer, cursor, state.iteration + 1), info
+
+    def update(self, old: PolicyParams, buffer: Buffer, hp, phi_next=None):
+        """Steps 2-5 on the buffered samples: responsibilities, dual (A.15, or A.29
+        with successor features `phi_next`), weighted ML fits, pruning.
+        Returns (new policy, dual solution)."""
         log_resp, valid = self._responsibilities(old, buffer)
         kappa_abs = self._kappa(hp["kappa"], log_resp, valid, buffer.valid)
         phi = jax.vmap(self.value_features)(buffer.contexts)
@@ -171,15 +197,15 @@ class HiREPS:
             mask=buffer.valid,
             epsilon=jnp.asarray(hp["epsilon"], jnp.float32),
             kappa=kappa_abs,
+            phi_next=phi_next,
         )
         sol = dual.solve(
-            problem, self.solver, self.solver_maxiter, self.solver_tol, self.entropy != "off"
+            problem, self.solver, self.solver_maxiter, self.solver_tol, self.entropy != "off",
+            self.value_l2,
         )
         weights = jnp.where(valid, jnp.exp(sol.log_weights), 0.0)
-        new = self._fit(old, buffer, weights)
-        new = self._prune(new, buffer)
-        info = _diagnostics(sol, new, options, rewards, self.n_options)
-        return HiREPSState(new, buffer, cursor, state.iteration + 1), info
+        new = self.fit(old, buffer, weights)
+        return self.prune(new, buffer), sol
 
     def _responsibilities(self, policy: PolicyParams, buffer: Buffer):
         if self.n_options == 1:  # a single option is responsible for every sample
@@ -204,19 +230,28 @@ class HiREPS:
         mean_ent = jnp.sum(ent * mask) / jnp.maximum(jnp.sum(mask), 1)
         return jnp.where(jnp.isfinite(kappa), kappa * mean_ent, jnp.inf)
 
-    def _fit(self, old: PolicyParams, buffer: Buffer, weights):
+    def fit(self, old: PolicyParams, buffer: Buffer, weights):
+        """M-step: sub-policies from the columns of w, gating from all of w."""
+        policy = self.fit_subpolicies(old, buffer.contexts, buffer.actions, weights)
+        return self.fit_gating(policy, buffer.contexts, weights)
+
+    def fit_subpolicies(self, old: PolicyParams, contexts, actions, weights):
         mean, gain, cov = jax.vmap(
             gaussian.weighted_fit, in_axes=(None, None, 1, (0, 0, 0), None, None)
-        )(buffer.contexts, buffer.actions, weights, (old.mean, old.gain, old.cov),
+        )(self.policy.policy_inputs(contexts), actions, weights, (old.mean, old.gain, old.cov),
           self.cov_prior, self.cov_floor)
-        phi_g = self.policy.gating_phi(buffer.contexts)
-        beta = gating.weighted_fit(
-            old.gating, phi_g, weights, old.active, self.gating_l2, self.gating_iters,
-            constant_only=self.policy.constant_gating,
-        )
-        return PolicyParams(beta, mean, gain, cov, old.active)
+        return old._replace(mean=mean, gain=gain, cov=cov)
 
-    def _prune(self, policy: PolicyParams, buffer: Buffer):
+    def fit_gating(self, old: PolicyParams, contexts, weights):
+        if self.fixed_gating:
+            return old
+        beta = gating.weighted_fit(
+            old.gating, self.policy.gating_phi(contexts), weights, old.active, self.gating_l2,
+            self.gating_iters, constant_only=self.policy.constant_gating,
+        )
+        return old._replace(gating=beta)
+
+    def prune(self, policy: PolicyParams, buffer: Buffer):
         """Deactivate options with prior p(o) = E_s[π(o|s)] below the threshold."""
         if self.n_options == 1:
             return policy
@@ -230,7 +265,8 @@ class HiREPS:
         return policy._replace(active=policy.active & keep)
 
 
-def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options):
+def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options, valid=None):
+    """Write one iteration's samples at the ring cursor; `valid` (N,) masks padding."""
     n = rewards.shape[0]
     idx = (cursor + jnp.arange(n)) % buffer.rewards.shape[0]
     new = Buffer(
@@ -238,7 +274,7 @@ def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options):
         buffer.actions.at[idx].set(actions),
         buffer.rewards.at[idx].set(rewards),
         buffer.options.at[idx].set(options.astype(jnp.int32)),
-        buffer.valid.at[idx].set(True),
+        buffer.valid.at[idx].set(True if valid is None else valid),
     )
     return new, (cursor + n) % buffer.rewards.shape[0]
 

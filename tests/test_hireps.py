@@ -108,7 +108,7 @@ def _pruned(learner, priors, active=None):
     b = learner.buffer_size
     buffer = hireps.Buffer(jnp.zeros((b, 0)), jnp.zeros((b, 1)), jnp.zeros(b), jnp.zeros(b, jnp.int32),
                            jnp.ones(b, bool))
-    return np.asarray(learner._prune(policy, buffer).active)
+    return np.asarray(learner.prune(policy, buffer).active)
 
 
 def test_prune_removes_options_with_tiny_prior():

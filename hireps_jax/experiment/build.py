@@ -1,4 +1,5 @@
-"""From a validated config to a runnable `Experiment` and its hyperparameters."""
+"""From a validated config to a runnable experiment (episodic, sequencing or
+infinite horizon) and its hyperparameters."""
 
 from __future__ import annotations
 
@@ -7,33 +8,26 @@ from hireps_jax import features
 from hireps_jax.baselines import PIBB, EvosaxLearner
 from hireps_jax.experiment.config import ExperimentConfig
 from hireps_jax.experiment.runner import Experiment
+from hireps_jax.experiment.step_runner import InfiniteExperiment, SequencingExperiment
 from hireps_jax.hireps import HiREPS
+from hireps_jax.infinite import InfiniteHiREPS
+from hireps_jax.policies.kmeans import box_gating
+from hireps_jax.sequencing import SequencingHiREPS
+
+_STEP_L2 = 1e-3  # default value ridge for the sequencing and infinite-horizon duals
 
 
 def learner(cfg: ExperimentConfig, task):
     a = cfg.algorithm
+    if cfg.setting == "sequencing":
+        core = _hireps(cfg, task, task.state_dim, cfg.samples_per_iteration)
+        return SequencingHiREPS(core, task.n_stages, a.shared_options, a.final_stage)
+    if cfg.setting == "infinite":
+        core = _hireps(cfg, task, task.state_dim, cfg.samples_per_iteration * a.max_steps)
+        return InfiniteHiREPS(core, cfg.samples_per_iteration, a.reset_probability)
     init_mean = tuple(a.init_mean) if a.init_mean is not None else _box_centre(task)
     if a.name in ("hireps", "reps"):
-        reps = a.name == "reps"
-        return HiREPS(
-            action_dim=task.action_dim,
-            context_dim=task.context_dim,
-            n_options=1 if reps else a.options,
-            samples_per_iteration=cfg.samples_per_iteration,
-            reuse=a.reuse,
-            entropy="off" if reps else a.entropy,
-            assignment=a.assignment,
-            value_features=features.build(a.value_features),
-            gating_features=features.build(a.gating_features),
-            prune_threshold=a.prune_threshold,
-            min_options=min(a.min_options, 1 if reps else a.options),
-            min_samples_per_option=a.min_samples_per_option,
-            cov_prior=a.cov_prior,
-            cov_floor=a.cov_floor,
-            init_mean=init_mean,
-            solver=a.solver,
-            solver_maxiter=a.solver_maxiter,
-        )
+        return _hireps(cfg, task, task.context_dim, cfg.samples_per_iteration)
     if a.name == "pibb":
         return PIBB(action_dim=task.action_dim, init_mean=init_mean)
     return EvosaxLearner(
@@ -44,15 +38,66 @@ def learner(cfg: ExperimentConfig, task):
     )
 
 
-def experiment(cfg: ExperimentConfig) -> Experiment:
+def _hireps(cfg: ExperimentConfig, task, context_dim: int, samples: int) -> HiREPS:
+    a = cfg.algorithm
+    init_mean = tuple(a.init_mean) if a.init_mean is not None else _box_centre(task)
+    reps = a.name == "reps"
+    gating_features = features.build(a.gating_features)
+    init_gating = None
+    if a.gating == "kmeans":
+        gating_features = features.Concat((features.Constant(), features.Linear()))
+        low, high = _state_box(task)
+        init_gating = box_gating(low, high, a.options, a.kmeans_points)
+    l2 = a.value_l2 if a.value_l2 is not None else (0.0 if cfg.setting == "episodic" else _STEP_L2)
+    policy_features = features.build(a.policy_features) if a.policy_features else None
+    return HiREPS(
+        action_dim=task.action_dim,
+        context_dim=context_dim,
+        n_options=1 if reps else a.options,
+        samples_per_iteration=samples,
+        reuse=a.reuse,
+        entropy="off" if reps else a.entropy,
+        assignment=a.assignment,
+        value_features=features.build(a.value_features),
+        gating_features=gating_features,
+        policy_features=policy_features,
+        fixed_gating=a.gating == "kmeans",
+        init_gating=init_gating,
+        value_l2=l2,
+        prune_threshold=a.prune_threshold,
+        min_options=min(a.min_options, 1 if reps else a.options),
+        min_samples_per_option=a.min_samples_per_option,
+        cov_prior=a.cov_prior,
+        cov_floor=a.cov_floor,
+        init_mean=init_mean,
+        solver=a.solver,
+        solver_maxiter=a.solver_maxiter,
+    )
+
+
+_RUNNERS = {
+    "episodic": Experiment,
+    "sequencing": SequencingExperiment,
+    "infinite": InfiniteExperiment,
+}
+
+
+def experiment(cfg: ExperimentConfig):
     task = envs.make(cfg.task.name, **cfg.task.params)
-    return Experiment(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts)
+    run = _RUNNERS[cfg.setting]
+    return run(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts)
 
 
 def hyperparameters(cfg: ExperimentConfig, learner_) -> dict[str, float]:
     """The learner's traced hyperparameters, valued from the config."""
     values = cfg.hyperparameters.model_dump()
     return {name: float(values[name]) for name in learner_.hyperparameters()}
+
+
+def _state_box(task):
+    if hasattr(task, "state_low"):
+        return task.state_low, task.state_high
+    return task.context_low, task.context_high
 
 
 def _box_centre(task) -> tuple[float, ...]:

@@ -55,6 +55,20 @@ class AlgorithmConfig(_Strict):
     value_features: list[dict[str, Any]] = Field(default_factory=list)
     gating_features: list[dict[str, Any]] = Field(default_factory=lambda: [{"type": "constant"}])
     init_mean: list[float] | None = None
+    policy_features: list[dict[str, Any]] | None = Field(
+        None, description="sub-policy input features φ_P(s); default: the raw state"
+    )
+    gating: Literal["learned", "kmeans"] = Field(
+        "learned", description="kmeans: constant nearest-centroid gating (Fig 2.17)"
+    )
+    kmeans_points: int = Field(1000, ge=1, description="states uniform in the box for K-means")
+    value_l2: float | None = Field(
+        None, ge=0.0, description="ridge on θ; default 0 (episodic) or 1e-3 (sequencing, infinite)"
+    )
+    shared_options: bool = Field(False, description="sequencing: sub-policies shared by all stages")
+    final_stage: bool = Field(True, description="sequencing: r_{K+1} as its own dual stage (A.26)")
+    reset_probability: float = Field(0.02, gt=0.0, le=1.0, description="infinite: ρ per decision")
+    max_steps: int = Field(150, ge=1, description="infinite: decisions per rollout array")
 
 
 class Hyperparameters(_Strict):
@@ -71,6 +85,9 @@ class Hyperparameters(_Strict):
 class ExperimentConfig(_Strict):
     name: str
     description: str = ""
+    setting: Literal["episodic", "sequencing", "infinite"] = Field(
+        "episodic", description="episodic (Table 2.1), sequencing (2.2) or infinite horizon (2.3)"
+    )
     seeds: int = Field(10, ge=1)
     iterations: int = Field(50, ge=1)
     samples_per_iteration: int = Field(10, ge=1)
@@ -165,6 +182,19 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         raise ConfigError(f"{source}: task: {err}") from None
     a = cfg.algorithm
     problems = []
+    from hireps_jax.step_task import StepTask
+
+    step_based = isinstance(task, StepTask)
+    if cfg.setting == "episodic" and step_based:
+        problems.append(
+            f"task {cfg.task.name!r} is a step task; set setting = \"sequencing\" or \"infinite\""
+        )
+    if cfg.setting != "episodic" and not step_based:
+        problems.append(f"task {cfg.task.name!r} is episodic; setting must be \"episodic\"")
+    if cfg.setting != "episodic" and a.name not in ("hireps", "reps"):
+        problems.append(f"setting = {cfg.setting!r} needs algorithm.name = \"hireps\" or \"reps\"")
+    if cfg.setting == "infinite" and a.min_samples_per_option:
+        problems.append("algorithm.min_samples_per_option must be 0 for setting = \"infinite\"")
     if a.min_options > a.options:
         problems.append(f"algorithm.min_options = {a.min_options} exceeds algorithm.options = {a.options}")
     need = a.min_samples_per_option * a.options
@@ -173,6 +203,8 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
             f"samples_per_iteration = {cfg.samples_per_iteration} is fewer than "
             f"algorithm.min_samples_per_option × algorithm.options = {need}"
         )
+    if a.gating == "kmeans" and a.name != "hireps":
+        problems.append("algorithm.gating = \"kmeans\" needs algorithm.name = \"hireps\"")
     if a.init_mean is not None and len(a.init_mean) != task.action_dim:
         problems.append(
             f"algorithm.init_mean has {len(a.init_mean)} entries; task {cfg.task.name!r} "
@@ -180,7 +212,7 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         )
     if a.name in ("reps", "cma_es", "xnes", "snes", "pibb") and a.options != 1:
         problems.append(f"algorithm.options must be 1 for algorithm.name = {a.name!r}")
-    if a.name in ("cma_es", "xnes", "snes", "pibb") and task.context_dim > 0:
+    if a.name in ("cma_es", "xnes", "snes", "pibb") and getattr(task, "context_dim", 0) > 0:
         problems.append(
             f"algorithm.name = {a.name!r} learns no context-dependent policy; task "
             f"{cfg.task.name!r} has context_dim = {task.context_dim}"

@@ -15,7 +15,7 @@ from hireps_jax.experiment import store  # noqa: E402
 METRICS = {
     "reward_eval": "return of the mean policy",
     "reward": "mean return of the samples",
-    "active_options": "active options",
+    "active_options": "active options (mean over stages)",
 }
 
 
@@ -25,7 +25,8 @@ def learning_curves(points: list[dict], path: Path, title: str = "") -> Path:
     fig, axes = plt.subplots(1, len(shown), figsize=(5.2 * len(shown), 3.8), squeeze=False)
     for ax, metric in zip(axes[0], shown):
         for p in points:
-            y = np.asarray(p["metrics"][metric], float)  # (S, T)
+            y = np.asarray(p["metrics"][metric], float)  # (S, T) or (S, T, stages)
+            y = y.reshape(y.shape[:2] + (-1,)).mean(axis=-1)
             mean, std = y.mean(axis=0), y.std(axis=0)
             x = np.arange(1, y.shape[-1] + 1)
             ax.plot(x, mean, label=p["label"])

@@ -64,9 +64,7 @@ class Experiment:
                 )
 
     def init(self, seed, hp) -> Carry:
-        key = jax.random.PRNGKey(seed)
-        k_task, k_learner = jax.random.split(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
-        return Carry(self.learner.init(k_learner, hp), self.task.init(k_task), key)
+        return init_carry(self.task, self.learner, seed, hp)
 
     def iteration(self, carry: Carry, hp, t) -> tuple[Carry, dict]:
         """One learning iteration: contexts, (o, a) from the policy, rollouts, update,
@@ -88,9 +86,20 @@ class Experiment:
         return jax.vmap(self.task.reward, (0, None, 0, 0, None))(keys, task_state, contexts, actions, t)
 
     def chunk(self, carry: Carry, hp, start, length: int):
-        """`length` iterations from iteration `start`, as one lax.scan."""
-        ts = start + jnp.arange(length, dtype=jnp.int32)
-        return jax.lax.scan(lambda c, t: self.iteration(c, hp, t), carry, ts)
+        return scan_iterations(self, carry, hp, start, length)
+
+
+def init_carry(task, learner, seed, hp) -> Carry:
+    """Learner state, per-seed task state and the seed's key (shared by all runners)."""
+    key = jax.random.PRNGKey(seed)
+    k_task, k_learner = jax.random.split(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
+    return Carry(learner.init(k_learner, hp), task.init(k_task), key)
+
+
+def scan_iterations(experiment, carry: Carry, hp, start, length: int):
+    """`length` iterations of `experiment.iteration` from iteration `start`, as one lax.scan."""
+    ts = start + jnp.arange(length, dtype=jnp.int32)
+    return jax.lax.scan(lambda c, t: experiment.iteration(c, hp, t), carry, ts)
 
 
 @dataclasses.dataclass
@@ -139,24 +148,46 @@ def _as_arrays(hp):
     return {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
 
 
+def _flag(metrics, key, shape):
+    """Per (sweep point, seed, iteration): any entry of metrics[key] bad."""
+    x = np.asarray(metrics[key])
+    return x.reshape(shape + (-1,))
+
+
+class PhysicsError(RuntimeError):
+    """A rollout produced non-finite simulator states."""
+
+
 def check_finite(metrics: dict, start: int, seeds, labels) -> None:
-    """Raise SolverError naming sweep point, seed and iteration of the first failure."""
+    """Raise SolverError (or PhysicsError) naming sweep point, seed and iteration
+    (and the decision step) of the first failure."""
+    shape = np.asarray(metrics["reward"]).shape[:3]
+    if "physics_ok" in metrics:
+        ok = _flag(metrics, "physics_ok", shape).astype(bool)
+        if not ok.all():
+            where = np.argwhere(~ok)
+            p, s, t, step = (int(i) for i in where[np.lexsort((where[:, 3], where[:, 2]))[0]])
+            raise PhysicsError(
+                f"sweep point {labels[p]!r}, seed {int(seeds[s])}, iteration {start + t}, "
+                f"decision step {step}: the simulator state became non-finite. Lower the "
+                "action limits or the controller gains, or use smaller physics time steps."
+            )
     bad = ~np.isfinite(np.asarray(metrics["reward"]))
     for key in ("eta", "dual"):
         if key in metrics:
-            bad |= ~np.isfinite(np.asarray(metrics[key]))
+            bad |= ~np.isfinite(_flag(metrics, key, shape)).all(axis=-1)
     if "converged" in metrics:
-        bad |= ~np.asarray(metrics["converged"], bool)
+        bad |= ~_flag(metrics, "converged", shape).astype(bool).all(axis=-1)
     if not bad.any():
         return
     where = np.argwhere(bad)
     p, s, t = (int(i) for i in where[np.argmin(where[:, 2])])  # the earliest iteration
     values = {
-        k: float(np.asarray(metrics[k])[p, s, t])
+        k: _flag(metrics, k, shape)[p, s, t]
         for k in ("eta", "xi", "dual", "kl", "solver_iterations", "reward")
         if k in metrics
     }
-    shown = ", ".join(f"{k}={v:.4g}" for k, v in values.items())
+    shown = ", ".join(f"{k}={' '.join(f'{x:.4g}' for x in v)}" for k, v in values.items())
     raise SolverError(
         f"sweep point {labels[p]!r}, seed {int(seeds[s])}, iteration {start + t}: the dual "
         f"solver did not converge or returned non-finite values ({shown}). Try a smaller "

@@ -1,7 +1,9 @@
 """The hierarchical policy π(a|s) = Σ_o π(o|s) π(a|s,o) (eq. 2.9, §2.8.1).
 
 Soft-max gating on gating features φ_G(s), linear-Gaussian sub-policies on the
-raw context s. Pruned options stay in the arrays under the `active` mask.
+raw context s, or on policy features φ_P(s) (`policy_features`; the flat
+non-linear policy of Fig 2.18 is one option on φ_P = φ_G). Pruned options stay
+in the arrays under the `active` mask.
 """
 
 from __future__ import annotations
@@ -30,6 +32,20 @@ class HierarchicalPolicy:
     action_dim: int
     context_dim: int
     gating_features: F.Concat = F.Concat((F.Constant(),))
+    policy_features: F.Concat | None = None  # None: the raw context s
+
+    @property
+    def input_dim(self) -> int:
+        """Size of the sub-policies' input, s or φ_P(s)."""
+        if self.policy_features is None:
+            return self.context_dim
+        return self.policy_features.size(self.context_dim)
+
+    def policy_inputs(self, contexts):
+        """(N, ds) contexts -> (N, input_dim) sub-policy inputs."""
+        if self.policy_features is None:
+            return contexts
+        return jax.vmap(self.policy_features)(contexts)
 
     @property
     def gating_dim(self) -> int:
@@ -41,7 +57,7 @@ class HierarchicalPolicy:
 
     def init(self, key, init_mean, init_mean_std, init_std) -> PolicyParams:
         """Options N(μ_o, init_std² I) with μ_o ~ N(init_mean, init_mean_std² I) (§2.9.2)."""
-        o, da, ds = self.n_options, self.action_dim, self.context_dim
+        o, da, ds = self.n_options, self.action_dim, self.input_dim
         init_mean = jnp.broadcast_to(jnp.asarray(init_mean, jnp.float32), (da,))
         means = init_mean + init_mean_std * jax.random.normal(key, (o, da))
         cov = jnp.broadcast_to(jnp.asarray(init_std, jnp.float32) ** 2 * jnp.eye(da), (o, da, da))
@@ -64,7 +80,7 @@ class HierarchicalPolicy:
     def log_joint(self, params: PolicyParams, contexts, actions):
         """log π(o|s_i) + log π(a_i|s_i,o) -> (N, O); -inf for inactive options."""
         lpa = jax.vmap(gaussian.logpdf_batch, in_axes=(0, 0, 0, None, None), out_axes=1)(
-            params.mean, params.gain, params.cov, contexts, actions
+            params.mean, params.gain, params.cov, self.policy_inputs(contexts), actions
         )
         return self.log_gating(params, contexts) + lpa
 
@@ -88,11 +104,13 @@ class HierarchicalPolicy:
             options = jnp.where(use, forced, options)
         chol = jnp.linalg.cholesky(params.cov)  # once per option, not per sample
         noise = jax.random.normal(k_a, (n, self.action_dim))
-        means = params.mean[options] + jnp.einsum("nij,nj->ni", params.gain[options], contexts)
+        inputs = self.policy_inputs(contexts)
+        means = params.mean[options] + jnp.einsum("nij,nj->ni", params.gain[options], inputs)
         actions = means + jnp.einsum("nij,nj->ni", chol[options], noise)
         return actions, options
 
     def mean_action(self, params: PolicyParams, contexts):
         """Exploration-free action: the mean of the most probable option per context."""
         best = jnp.argmax(self.log_gating(params, contexts), axis=-1)
-        return jax.vmap(lambda o, s: gaussian.mean(params.mean[o], params.gain[o], s))(best, contexts)
+        inputs = self.policy_inputs(contexts)
+        return jax.vmap(lambda o, s: gaussian.mean(params.mean[o], params.gain[o], s))(best, inputs)

@@ -1,0 +1,217 @@
+"""Runners for step tasks: K-stage sequencing (Table 2.2) and infinite-horizon
+rollouts with random resets (Table 2.3). Same contract as `runner.Experiment`
+(init / iteration / chunk over an explicit carry), so `runner.run`, sweeps,
+checkpoints and the compiled-run cache apply unchanged.
+
+Actions are clipped to the task's box before they are executed (the learner
+keeps the unclipped sample); `clipped` is the fraction of clipped action
+entries. `physics_ok` (per decision step) stops a run whose simulator state
+became non-finite, naming seed, iteration and step (`runner.PhysicsError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from hireps_jax.experiment.runner import Carry, init_carry, scan_iterations
+from hireps_jax.infinite import InfiniteHiREPS, Transitions
+from hireps_jax.sequencing import Episodes, SequencingHiREPS
+from hireps_jax.step_task import StepTask
+
+
+def _check_dims(task: StepTask, learner, where: str):
+    for mine, theirs, name in (
+        (learner.state_dim, task.state_dim, "state_dim"),
+        (learner.action_dim, task.action_dim, "action_dim"),
+    ):
+        if mine != theirs:
+            raise ValueError(f"{where}: the learner has {name} = {mine}, task {task.name} has {theirs}")
+
+
+def _batched_step(task: StepTask, key, task_state, env, actions):
+    """Clip and execute one decision for a batch of envs; (env, reward, clipped, ok)."""
+    executed = jax.vmap(task.clip)(actions)
+    clipped = jnp.mean(executed != actions)
+    keys = jax.random.split(key, actions.shape[0])
+    env, reward = jax.vmap(task.step, (0, None, 0, 0))(keys, task_state, env, executed)
+    return env, reward, clipped, jnp.all(jax.vmap(task.physics_ok)(env))
+
+
+def _observe(task: StepTask, task_state, env):
+    return jax.vmap(task.observe, (None, 0))(task_state, env)
+
+
+def _reset(task: StepTask, key, task_state, n):
+    return jax.vmap(task.reset, (0, None))(jax.random.split(key, n), task_state)
+
+
+@dataclasses.dataclass(frozen=True)
+class SequencingExperiment:
+    """N episodes of K decisions per iteration; `eval_episodes` with the mean policy."""
+
+    task: StepTask
+    learner: SequencingHiREPS
+    samples_per_iteration: int
+    eval_contexts: int = 10
+
+    def __post_init__(self):
+        _check_dims(self.task, self.learner, "SequencingExperiment")
+        if self.learner.n_stages != self.task.n_stages:
+            raise ValueError(
+                f"SequencingExperiment: the learner has n_stages = {self.learner.n_stages}, "
+                f"task {self.task.name} has {self.task.n_stages}"
+            )
+        if self.learner.samples_per_iteration != self.samples_per_iteration:
+            raise ValueError(
+                f"SequencingExperiment: samples_per_iteration = {self.samples_per_iteration} "
+                f"but the learner was built for {self.learner.samples_per_iteration}"
+            )
+
+    def init(self, seed, hp) -> Carry:
+        return init_carry(self.task, self.learner, seed, hp)
+
+    def rollout(self, key, carry: Carry, n: int, policy):
+        """n episodes; policy(key, stage, states) -> (actions, options)."""
+        task, ts = self.task, carry.task
+        k_reset, k_run = jax.random.split(key)
+        env = _reset(task, k_reset, ts, n)
+
+        def stage(env, xs):
+            k, key = xs
+            k_act, k_step = jax.random.split(key)
+            s = _observe(task, ts, env)
+            a, o = policy(k_act, k, s)
+            env, r, clipped, ok = _batched_step(task, k_step, ts, env, a)
+            return env, (s, a, o, r, clipped, ok)
+
+        stages = jnp.arange(task.n_stages)
+        env, (s, a, o, r, clipped, ok) = jax.lax.scan(
+            stage, env, (stages, jax.random.split(k_run, task.n_stages))
+        )
+        s_last = _observe(task, ts, env)
+        final = jax.vmap(task.final_reward, (None, 0))(ts, env)
+        episodes = Episodes(
+            states=jnp.concatenate([jnp.moveaxis(s, 0, 1), s_last[:, None]], axis=1),
+            actions=jnp.moveaxis(a, 0, 1),
+            options=jnp.moveaxis(o, 0, 1).astype(jnp.int32),
+            rewards=jnp.moveaxis(r, 0, 1),
+            final_rewards=final,
+        )
+        return episodes, jnp.mean(clipped), ok
+
+    def iteration(self, carry: Carry, hp, t):
+        k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
+        learner = self.learner
+
+        def explore(key, k, s):
+            return learner.act(key, carry.learner, k, s, hp)
+
+        episodes, clipped, ok = self.rollout(k_run, carry, self.samples_per_iteration, explore)
+        state, info = learner.tell(carry.learner, episodes, hp)
+
+        def greedy(key, k, s):
+            del key
+            return learner.mean_action(state, k, s), jnp.zeros(s.shape[0], jnp.int32)
+
+        evald, _, ok_eval = self.rollout(k_eval, carry._replace(learner=state), self.eval_contexts, greedy)
+        metrics = {
+            "reward": jnp.mean(_returns(episodes)),
+            "reward_eval": jnp.mean(_returns(evald)),
+            "clipped": clipped,
+            "physics_ok": ok & ok_eval,
+            **info,
+        }
+        return carry._replace(learner=state), metrics
+
+    def chunk(self, carry: Carry, hp, start, length: int):
+        return scan_iterations(self, carry, hp, start, length)
+
+
+def _returns(ep: Episodes):
+    return jnp.sum(ep.rewards, axis=1) + ep.final_rewards
+
+
+@dataclasses.dataclass(frozen=True)
+class InfiniteExperiment:
+    """M rollouts per iteration, each ending at a reset (probability ρ per decision)
+    or after `max_steps` decisions; evaluation: `eval_contexts` rollouts of the
+    mean policy for `max_steps` decisions without resets. Rewards are reported as
+    the mean reward per decision."""
+
+    task: StepTask
+    learner: InfiniteHiREPS
+    samples_per_iteration: int  # rollouts M
+    eval_contexts: int = 10
+
+    def __post_init__(self):
+        _check_dims(self.task, self.learner, "InfiniteExperiment")
+        if self.learner.rollouts != self.samples_per_iteration:
+            raise ValueError(
+                f"InfiniteExperiment: samples_per_iteration (rollouts) = {self.samples_per_iteration} "
+                f"but the learner was built for rollouts = {self.learner.rollouts}"
+            )
+
+    def init(self, seed, hp) -> Carry:
+        return init_carry(self.task, self.learner, seed, hp)
+
+    def rollout(self, key, carry: Carry, n: int, policy, resets: bool):
+        """n rollouts of max_steps decisions; policy(key, states) -> (actions, options)."""
+        task, ts, rho = self.task, carry.task, self.learner.reset_probability
+        k_reset, k_run = jax.random.split(key)
+        env = _reset(task, k_reset, ts, n)
+        s0 = _observe(task, ts, env)
+
+        def step(c, key):
+            env, alive = c
+            k_act, k_step, k_coin = jax.random.split(key, 3)
+            s = _observe(task, ts, env)
+            a, o = policy(k_act, s)
+            env, r, clipped, ok = _batched_step(task, k_step, ts, env, a)
+            s_next = _observe(task, ts, env)
+            reset = jax.random.uniform(k_coin, (n,)) < rho if resets else jnp.zeros((n,), bool)
+            return (env, alive & ~reset), (s, a, o, r, s_next, alive, clipped, ok)
+
+        steps = self.learner.max_steps
+        _, (s, a, o, r, s_next, alive, clipped, ok) = jax.lax.scan(
+            step, (env, jnp.ones((n,), bool)), jax.random.split(k_run, steps)
+        )
+        tr = Transitions(
+            states=jnp.moveaxis(s, 0, 1),
+            actions=jnp.moveaxis(a, 0, 1),
+            options=jnp.moveaxis(o, 0, 1).astype(jnp.int32),
+            rewards=jnp.moveaxis(r, 0, 1),
+            next_states=jnp.moveaxis(s_next, 0, 1),
+            mask=jnp.moveaxis(alive, 0, 1),
+            initial_states=s0,
+        )
+        return tr, jnp.mean(clipped), ok
+
+    def iteration(self, carry: Carry, hp, t):
+        k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
+        learner = self.learner
+
+        def explore(key, s):
+            return learner.act(key, carry.learner, s, hp)
+
+        tr, clipped, ok = self.rollout(k_run, carry, self.samples_per_iteration, explore, True)
+        state, info = learner.tell(carry.learner, tr, hp)
+
+        def greedy(key, s):
+            del key
+            return learner.mean_action(state, s), jnp.zeros(s.shape[0], jnp.int32)
+
+        ev, _, ok_eval = self.rollout(k_eval, carry._replace(learner=state), self.eval_contexts, greedy, False)
+        metrics = {
+            "reward": jnp.sum(tr.rewards * tr.mask) / jnp.maximum(jnp.sum(tr.mask), 1),
+            "reward_eval": jnp.mean(ev.rewards),
+            "clipped": clipped,
+            "physics_ok": ok & ok_eval,
+            **info,
+        }
+        return carry._replace(learner=state), metrics
+
+    def chunk(self, carry: Carry, hp, start, length: int):
+        return scan_iterations(self, carry, hp, start, length)
