@@ -90,6 +90,15 @@ def _register_builtin() -> None:
     register("viapoint-seq", ViaPointSequencing)
     register("viapoint", ViaPointEpisodic)
 
+    # Step-based robot tasks on the physics backends (§2.9.3-§2.9.5).
+    from envs.ball_beam import BallBeam
+    from envs.hockey import Hockey
+    from envs.pendulum import Pendulum
+
+    register("pendulum", Pendulum)
+    register("ball-beam", BallBeam)
+    register("hockey", Hockey)
+
 
 _register_builtin()
 
