@@ -80,12 +80,14 @@ def _register_builtin() -> None:
     from envs.puddle import PuddleWorld
     from envs.reaching import PlanarReaching
     from envs.tetherball import PlanarTetherball
+    from envs.tetherball_arm import TetherballArm
     from envs.viapoint import ViaPointEpisodic, ViaPointSequencing
 
     register("bimodal", BimodalBandit)
     register("quadratic", QuadraticBandit)
     register("puddle", PuddleWorld)
     register("tetherball-planar", PlanarTetherball)
+    register("tetherball-arm", TetherballArm)
     register("reaching", PlanarReaching)
     register("viapoint-seq", ViaPointSequencing)
     register("viapoint", ViaPointEpisodic)
@@ -98,6 +100,10 @@ def _register_builtin() -> None:
     register("pendulum", Pendulum)
     register("ball-beam", BallBeam)
     register("hockey", Hockey)
+
+    from envs.episodic_view import SequenceAsEpisode
+
+    register("sequence-as-episode", SequenceAsEpisode)
 
 
 _register_builtin()

@@ -185,6 +185,10 @@ class Hockey(StepTask):
         del task_state
         return env.target
 
+    def from_state(self, task_state, state):
+        del task_state
+        return HockeyEnv(jnp.asarray(state, jnp.float32), jnp.zeros(2))
+
     def shoot(self, env: HockeyEnv, p: jax.Array, v: jax.Array):
         """Simulate one shot from p with velocity v: (env after, min puck distance)."""
         sim = self.simulator

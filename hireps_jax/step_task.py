@@ -15,6 +15,7 @@ with pure, jittable methods over explicit state pytrees:
     s          = task.observe(task_state, env)        # (state_dim,)
     env, r     = task.step(key, task_state, env, a)   # one decision, reward r(s, a)
     r_final    = task.final_reward(task_state, env)   # r_{K+1}(s_{K+1}); 0 by default
+    env        = task.from_state(task_state, s)       # optional: the env whose observation is s
 
 `step` receives actions already clipped to [action_low, action_high] by the
 runner (which reports the clipped fraction). `n_stages` is K for a sequencing
@@ -81,6 +82,14 @@ class StepTask:
     def final_reward(self, task_state: TaskState, env: EnvState) -> jax.Array:
         del task_state, env
         return jnp.float32(0.0)
+
+    def from_state(self, task_state: TaskState, state: jax.Array) -> EnvState:
+        """The env at decision 1 whose observation is `state` (tasks whose state is
+        fully observed implement it; `envs.episodic_view` needs it)."""
+        raise NotImplementedError(
+            f"task {self.name} cannot be rebuilt from an observed state, so it has no "
+            "episodic view; implement from_state(task_state, state)"
+        )
 
     def physics_ok(self, env: EnvState) -> jax.Array:
         leaves = jax.tree.leaves(env)
