@@ -201,4 +201,6 @@ class SequencingHiREPS:
             "entropy_fallback": jnp.any(sol.entropy_fallback),
             "stage_reward": jnp.mean(episodes.rewards, axis=0),
             "final_reward": jnp.mean(episodes.final_rewards),
+            "option_mean": policy.mean,  # (K, O, da)
+            "option_active": policy.active,  # (K, O)
         }

@@ -1,9 +1,11 @@
-"""Run the chapter-2 episodic experiments and regenerate docs/RESULTS.md.
+"""Run the chapter-2 experiments and regenerate docs/RESULTS.md.
 
 Each experiment of shared/EXPERIMENTS.md (rows bimodal, puddle,
-tetherball-planar, reaching) runs from its config in configs/ with 10 seeds into
-results/<name>/ (resumable; finished groups are reused), then each thesis claim
-is checked on the saved metrics. Usage:
+tetherball-planar, reaching, tetherball-arm, viapoint-seq, hockey,
+pendulum-inf, ball-beam) runs from its config in configs/ with the config's
+seeds (10 unless the thesis says otherwise) into results/<name>/ (resumable;
+finished groups are reused), then each thesis claim is checked on the saved
+metrics. Usage:
 
     python scripts/reproduce.py            # run what is missing, write the report
     python scripts/reproduce.py --report   # only rewrite the report from saved runs
@@ -42,6 +44,14 @@ EXPERIMENTS = {
     "reaching_sigma_mu": ("reaching.toml", {"hyperparameters.init_mean_std": [0.0, 0.5, 1.5]}),
     "reaching_assignment": ("reaching.toml", {"algorithm.assignment": ["soft", "hard"]}),
     "reaching_blocking": ("reaching_blocking.toml", {}),
+    "ball_beam": ("ball_beam.toml", {}),
+    "viapoint_seq": ("viapoint_seq.toml", {}),
+    "pendulum_options": ("pendulum_inf.toml", {}),
+    "pendulum_flat": ("pendulum_flat.toml", {}),
+    "pendulum_hold": ("pendulum_hold.toml", {"task.d": [1, 3, 5, 10]}),
+    "pendulum_kmeans": ("pendulum_kmeans.toml", {}),
+    "hockey": ("hockey.toml", {}),
+    "tetherball_arm": ("tetherball_arm.toml", {}),
 }
 
 
@@ -58,7 +68,7 @@ def run_all(names, seeds):
         t0 = time.time()
         groups = sweep.plan(cfg, grid, source=str(path))
         base = {"config": cfg_file, "sweep": grid}
-        sweep.execute(groups, seeds, out, progress=True, base=base)
+        sweep.execute(groups, seeds or cfg.seeds, out, progress=True, base=base)
         plots.plot_runs([out])
         print(f"{name}: {time.time() - t0:.0f} s")
 
@@ -285,7 +295,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--report", action="store_true", help="only rewrite the report")
     parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these")
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--seeds", type=int, default=None, help="default: each config's")
     args = parser.parse_args()
     if not args.report:
         run_all(args.only or list(EXPERIMENTS), args.seeds)

@@ -47,6 +47,9 @@ def _hireps(cfg: ExperimentConfig, task, context_dim: int, samples: int) -> HiRE
     if a.gating == "kmeans":
         gating_features = features.Concat((features.Constant(), features.Linear()))
         low, high = _state_box(task)
+        if a.kmeans_box is not None:
+            high = tuple(a.kmeans_box)
+            low = tuple(-x for x in high)
         init_gating = box_gating(low, high, a.options, a.kmeans_points)
     l2 = a.value_l2 if a.value_l2 is not None else (0.0 if cfg.setting == "episodic" else _STEP_L2)
     policy_features = features.build(a.policy_features) if a.policy_features else None

@@ -62,6 +62,9 @@ class AlgorithmConfig(_Strict):
         "learned", description="kmeans: constant nearest-centroid gating (Fig 2.17)"
     )
     kmeans_points: int = Field(1000, ge=1, description="states uniform in the box for K-means")
+    kmeans_box: list[float] | None = Field(
+        None, description="K-means box ±kmeans_box per state dim; default: the task's state box"
+    )
     value_l2: float | None = Field(
         None, ge=0.0, description="ridge on θ; default 0 (episodic) or 1e-3 (sequencing, infinite)"
     )
@@ -205,6 +208,9 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         )
     if a.gating == "kmeans" and a.name != "hireps":
         problems.append("algorithm.gating = \"kmeans\" needs algorithm.name = \"hireps\"")
+    dim = getattr(task, "state_dim", getattr(task, "context_dim", 0))
+    if a.kmeans_box is not None and len(a.kmeans_box) != dim:
+        problems.append(f"algorithm.kmeans_box has {len(a.kmeans_box)} entries; the state has {dim}")
     if a.init_mean is not None and len(a.init_mean) != task.action_dim:
         problems.append(
             f"algorithm.init_mean has {len(a.init_mean)} entries; task {cfg.task.name!r} "

@@ -139,7 +139,8 @@ class InfiniteExperiment:
     """M rollouts per iteration, each ending at a reset (probability ρ per decision)
     or after `max_steps` decisions; evaluation: `eval_contexts` rollouts of the
     mean policy for `max_steps` decisions without resets. Rewards are reported as
-    the mean reward per decision."""
+    the mean reward per decision; `reward_eval_end` over the evaluation's last
+    fifth."""
 
     task: StepTask
     learner: InfiniteHiREPS
@@ -207,6 +208,8 @@ class InfiniteExperiment:
         metrics = {
             "reward": jnp.sum(tr.rewards * tr.mask) / jnp.maximum(jnp.sum(tr.mask), 1),
             "reward_eval": jnp.mean(ev.rewards),
+            # the last fifth of the evaluation rollouts: where the mean policy ends up
+            "reward_eval_end": jnp.mean(ev.rewards[:, -max(1, learner.max_steps // 5) :]),
             "clipped": clipped,
             "physics_ok": ok & ok_eval,
             **info,
