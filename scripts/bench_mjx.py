@@ -15,8 +15,14 @@ kept):
 Reported: decisions/s (B / time) and physics steps/s, and each backend's speed
 relative to the mj_step loop. MJX runs on CPU here; on a GPU the picture flips.
 
+`--learning`: whole learning iterations (rollouts + update + evaluation, one
+jit over scan × vmap) per second for pendulum-inf (configs/pendulum_inf.toml,
+5 sub-policies) and hockey (configs/hockey.toml, time-indexed) with 10 and 100
+seeds on each physics backend, timed after a first compiled iteration.
+
     .venv/bin/python scripts/bench_mjx.py --quick
     .venv/bin/python scripts/bench_mjx.py --out docs/bench/mjx_cpu.json
+    .venv/bin/python scripts/bench_mjx.py --learning --out docs/bench/learning_cpu.json
 """
 
 from __future__ import annotations
@@ -39,7 +45,8 @@ import numpy as np
 
 import envs
 import hireps_jax  # noqa: F401  (CPU XLA flags, incl. the MJX hang fix, before jax starts)
-from hireps_jax.experiment.store import environment_record
+from hireps_jax.experiment import build, config, runner
+from hireps_jax.experiment.store import atomic_write_bytes, environment_record
 
 TASKS = ("pendulum", "ball-beam", "hockey")
 
@@ -112,6 +119,42 @@ def bench_mj_step(task, b, loop_rows):
     return best * b / len(keys)
 
 
+LEARNING = {  # name -> (config, variant, backends)
+    "pendulum-inf": ("pendulum_inf.toml", "5 sub-policies", ("analytic", "mjx", "mujoco")),
+    "hockey": ("hockey.toml", "time-indexed HiREPS", ("mjx", "mujoco")),
+}
+
+
+def bench_learning(seeds_list, iterations, results):
+    for name, (cfg_file, variant, backends) in LEARNING.items():
+        for backend in backends:
+            cfg = config.load(ROOT / "configs" / cfg_file, {"task.physics": backend})
+            cfg = config.variants(cfg)[variant]
+            exp = build.experiment(cfg)
+            hp = build.hyperparameters(cfg, exp.learner)
+            for n_seeds in seeds_list:
+                seeds = np.arange(n_seeds)
+                t0 = time.perf_counter()
+                _, carry = runner.run(exp, seeds, hp, 1, chunk=1)  # compile + one iteration
+                first = time.perf_counter() - t0
+                compiled = runner.compiled(exp)
+                hp_arr = {k: np.atleast_1d(np.float32(v)) for k, v in hp.items()}
+                carry, m = compiled.chunk(carry, hp_arr, 1, iterations)  # compile the timed length
+                jax.block_until_ready(m)
+                t0 = time.perf_counter()
+                carry, m = compiled.chunk(carry, hp_arr, 1 + iterations, iterations)
+                jax.block_until_ready(m)
+                dt = time.perf_counter() - t0
+                res = {"task": name, "backend": backend, "seeds": n_seeds, "iterations": iterations,
+                       "seconds": dt, "iterations_per_s": iterations / dt,
+                       "iteration_seeds_per_s": iterations * n_seeds / dt,
+                       "first_iteration_s": first}
+                results.append(res)
+                print(f"{name:12s} {backend:8s} {n_seeds:4d} seeds: {iterations / dt:8.3f} it/s, "
+                      f"{iterations * n_seeds / dt:9.1f} it·seeds/s (first iteration incl. "
+                      f"compile {first:.1f} s)", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="batches 1 and 32 only")
@@ -122,6 +165,10 @@ def main(argv=None):
     ap.add_argument("--loop-rows", type=int, default=None,
                     help="environments the mj_step loop really runs (default 64, quick 8)")
     ap.add_argument("--out", type=Path, default=None, help="write a JSON record here")
+    ap.add_argument("--learning", action="store_true",
+                    help="learning iterations/s of pendulum-inf and hockey instead")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[10, 100])
+    ap.add_argument("--iterations", type=int, default=2, help="timed iterations (--learning)")
     args = ap.parse_args(argv)
     batches = args.batches or ([1, 32] if args.quick else [1, 32, 256, 1024])
     loop_rows = args.loop_rows or (8 if args.quick else 64)
@@ -137,6 +184,10 @@ def main(argv=None):
     }
     print(f"jax {jax.__version__} ({jax.default_backend()}), mujoco {mujoco.__version__}, "
           f"{record['host']['cpus']} CPUs: {record['host']['cpu']}")
+    if args.learning:
+        bench_learning(args.seeds, args.iterations, record["results"])
+        _write(args.out, record)
+        return
     print(f"{'task':10s} {'backend':9s} {'B':>5s} {'decisions/s':>12s} {'phys steps/s':>13s} "
           f"{'x mj_step':>9s} {'compile s':>9s}")
     for name in args.tasks:
@@ -160,10 +211,13 @@ def main(argv=None):
                 record["results"].append(res)
                 print(f"{name:10s} {backend:9s} {b:5d} {b / t:12.1f} {b * n / t:13.3g} "
                       f"{loop_s / t:9.2f} {c:9.1f}", flush=True)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(record, indent=1))
-        print(f"wrote {args.out}")
+    _write(args.out, record)
+
+
+def _write(out, record):
+    if out:
+        atomic_write_bytes(Path(out), json.dumps(record, indent=1).encode())
+        print(f"wrote {out}")
 
 
 if __name__ == "__main__":

@@ -238,12 +238,127 @@ def check_reaching():
     return out
 
 
+# ---------------------------------------------------------------- §2.9.1, §2.9.3-2.9.5
+
+
+def seeds_above(point, threshold, metric="reward_eval", last=5):
+    return float(np.mean(per_seed_final(point, metric, last) > threshold))
+
+
+def check_viapoint():
+    from envs.viapoint import VIA_POINTS
+
+    pts = by_label("viapoint_seq")
+    seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
+    # distinct (via point at 0.5 s, via point at 1.0 s) pairs the active options' goals aim at
+    mean = seq["metrics"]["option_mean"][:, -1]  # (S, K, O, da); goal = last entry
+    active = seq["metrics"]["option_active"][:, -1]  # (S, K, O)
+    near = [np.argmin(np.abs(mean[:, k, :, -1, None] - np.asarray(VIA_POINTS[2 * k + 1])), axis=-1)
+            for k in range(2)]
+    counts = [len({(a, b) for a, ok_a in zip(near[0][i], active[i, 0]) if ok_a
+                   for b, ok_b in zip(near[1][i], active[i, 1]) if ok_b}) for i in range(len(mean))]
+    ours = (f"time-indexed: AUC {fmt(auc(seq))}, final {fmt(final(seq))}; episodic: AUC "
+            f"{fmt(auc(epi))}, final {fmt(final(epi))}; via-point pairs (0.5 s, 1.0 s) aimed at by "
+            f"active options: {np.mean(counts):.1f} of 6 on average")
+    return [row("viapoint-seq", "time-indexed HiREPS learns faster and to a higher final reward "
+                "than episodic HiREPS; several (not all) solutions found", ours,
+                auc(seq) > auc(epi) and final(seq) > final(epi) and 1 < np.mean(counts) < 6)]
+
+
+def check_hockey():
+    pts = by_label("hockey")
+    seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
+    zone = float(np.mean(seq["metrics"]["final_reward"][:, -5:]))
+    ours = (f"time-indexed: final mean-policy return {fmt(final(seq))} (zone reward of its "
+            f"samples {fmt(zone)}), AUC {fmt(auc(seq))}; episodic 42-D: final {fmt(final(epi))}, "
+            f"AUC {fmt(auc(epi))} (returns = zone reward − Σ per-strike miss distance)")
+    return [row("hockey", "sequencing reaches ≈2.3 mean reward after 1500 episodes; episodic "
+                "(42-D) ≈1.4", ours, final(seq) > final(epi) + 0.5 and final(seq) >= 1.8)]
+
+
+UPRIGHT = 400.0  # reward_eval_end above this: upright within ~0.2 rad and nearly still
+
+
+def check_pendulum():
+    out = []
+    pts = by_label("pendulum_options")
+    up = {k: seeds_above(p, UPRIGHT, "reward_eval_end") for k, p in pts.items()}
+    ours = "; ".join(f"{k}: {up[k]:.0%} of seeds upright at the end, AUC {fmt(auc(p))}, final "
+                     f"{fmt(final(p))}" for k, p in pts.items())
+    one, five, ten = (pts[f"{n} sub-polic{'y' if n == 1 else 'ies'}"] for n in (1, 5, 10))
+    out.append(row("pendulum-inf", "1 linear sub-policy fails; 5 learn the swing-up; 10 no "
+                   "better than 5 (upright = mean reward > 400 over the evaluation's last fifth)",
+                   ours, up["1 sub-policy"] <= 0.2 and up["5 sub-policies"] >= 0.7
+                   and final(ten) <= final(five) + 0.1 * abs(final(five))))
+    pts = by_label("pendulum_hold")
+    a = {k: auc(p) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: AUC {fmt(v)}, upright {seeds_above(pts[k], UPRIGHT, 'reward_eval_end'):.0%}"
+                     for k, v in a.items())
+    out.append(row("pendulum-inf", "holding each decision for d > 1 control steps learns faster "
+                   "up to d = 5; d > 5 is worse", ours,
+                   a["d=1"] < a["d=3"] < a["d=5"] and a["d=10"] < a["d=5"]))
+    pts = by_label("pendulum_kmeans")
+    up = {k: seeds_above(p, UPRIGHT, "reward_eval_end") for k, p in pts.items()}
+    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, upright {up[k]:.0%}" for k, p in pts.items())
+    learned = pts["learned gating, 5 options"]
+    kmeans = {k: p for k, p in pts.items() if k.startswith("K-means")}
+    out.append(row("pendulum-inf", "a constant K-means gating fails even with 100 options; "
+                   "the learned gating with 5 options is better", ours,
+                   all(auc(p) < auc(learned) for p in kmeans.values())
+                   and up["K-means gating, 100 options"] < 0.5))
+    pts = by_label("pendulum_flat")
+    h, f = pts["HiREPS, 5 linear sub-policies"], pts["flat policy on squared features"]
+    early = {k: float(np.mean(p["metrics"]["reward_eval"][:, :10])) for k, p in pts.items()}
+    ours = "; ".join(f"{k}: mean return it. 1-10 {fmt(early[k])}, final {fmt(final(p))}"
+                     for k, p in pts.items())
+    out.append(row("pendulum-inf", "a flat non-linear policy learns faster at first but ends "
+                   "lower", ours, early["flat policy on squared features"]
+                   > early["HiREPS, 5 linear sub-policies"] and final(f) < final(h)))
+    return out
+
+
+BALANCED = -0.045  # per-decision reward: ball within ~3 cm of a goal, nearly still
+
+
+def check_ball_beam():
+    p = by_label("ball_beam")["ball_beam"]
+    at30 = p["metrics"]["reward_eval_end"][:, 9]  # after 10 iterations × 3 rollouts
+    ours = (f"after 30 rollouts (10 iterations) {np.mean(at30 > BALANCED):.0%} of seeds balance "
+            f"the ball at a goal (reward > {BALANCED} per decision over the evaluation's last "
+            f"fifth; median {fmt(float(np.median(at30)))}); final {fmt(final(p, 'reward_eval_end'))}")
+    return [row("ball-beam", "learns the task within 30 episodes in all trials", ours,
+                bool(np.all(at30 > BALANCED)))]
+
+
+def check_tetherball_arm():
+    pts = by_label("tetherball_arm")
+    h, r = pts["HiREPS"], pts["REPS"]
+    wound = {k: seeds_above(p, 0.0) for k, p in pts.items()}
+    m = h["metrics"]
+    yaw = m["option_mean"][:, -1, :, 0]  # (S, O) swing-in yaw of each option
+    good = m["option_active"][:, -1] & (m["option_reward"][:, -1] > 0)
+    both = float(np.mean([(yaw[i][good[i]] > 0).any() and (yaw[i][good[i]] < 0).any()
+                          for i in range(len(yaw))]))
+    ours = (f"HiREPS: wound in {wound['HiREPS']:.0%} of seeds, both modes in {both:.0%}, AUC "
+            f"{fmt(auc(h))}, final {fmt(final(h))}; REPS: wound in {wound['REPS']:.0%}, AUC "
+            f"{fmt(auc(r))}, final {fmt(final(r))}")
+    return [row("tetherball-arm", "after 100 iterations the ball winds around in 5/5 trials; "
+                "left and right modes both present; HiREPS learns faster than REPS, same asymptote",
+                ours, wound["HiREPS"] == 1.0 and both > 0.5 and auc(h) > auc(r))]
+
+
 CHECKS = {
     "bimodal": (check_bimodal, ["bimodal"]),
     "puddle": (check_puddle, ["puddle"]),
     "tetherball": (check_tetherball, ["tetherball_planar", "tetherball_planar_nocontext"]),
     "reaching": (check_reaching, ["reaching_baselines", "reaching_kappa", "reaching_sigma_mu",
                                   "reaching_assignment", "reaching_blocking"]),
+    "tetherball_arm": (check_tetherball_arm, ["tetherball_arm"]),
+    "viapoint": (check_viapoint, ["viapoint_seq"]),
+    "hockey": (check_hockey, ["hockey"]),
+    "pendulum": (check_pendulum, ["pendulum_options", "pendulum_hold", "pendulum_kmeans",
+                                  "pendulum_flat"]),
+    "ball_beam": (check_ball_beam, ["ball_beam"]),
 }
 
 
@@ -264,7 +379,7 @@ def write_report():
             records[n] = store.load_run_record(RESULTS / n)
     env = next(iter(records.values()), {})
     lines = [
-        "# Reproduction of the thesis' episodic HiREPS experiments (chapter 2)",
+        "# Reproduction of the thesis' HiREPS experiments (chapter 2)",
         "",
         "Generated by `python scripts/reproduce.py` from the saved runs in `results/`; do not",
         "edit by hand. Each claim is the thesis' own (see `shared/EXPERIMENTS.md`); \"ours\" is",
