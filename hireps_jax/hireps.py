@@ -279,10 +279,8 @@ def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options, valid=N
     return new, (cursor + n) % buffer.rewards.shape[0]
 
 
-def _diagnostics(sol: dual.DualSolution, policy: PolicyParams, options, rewards, n_options):
-    onehot = jax.nn.one_hot(options, n_options)
-    count = jnp.sum(onehot, axis=0)
-    option_reward = jnp.sum(onehot * rewards[:, None], axis=0) / jnp.maximum(count, 1)
+def solver_info(sol: dual.DualSolution, policy: PolicyParams) -> dict:
+    """The dual's and the policy's diagnostics of one update (any leading stage axis)."""
     return {
         "dual": sol.value,
         "eta": sol.eta,
@@ -290,15 +288,20 @@ def _diagnostics(sol: dual.DualSolution, policy: PolicyParams, options, rewards,
         "kl": sol.kl,
         "entropy": sol.entropy,
         "kappa_abs": sol.kappa,
-        "active_options": jnp.sum(policy.active),
+        "active_options": jnp.sum(policy.active, axis=-1),
         "solver_iterations": sol.iterations,
         "converged": sol.converged,
-        "entropy_fallback": sol.entropy_fallback,
-        "option_samples": count,
-        "option_reward": option_reward,
+        "entropy_fallback": jnp.any(sol.entropy_fallback),
         "option_mean": policy.mean,
         "option_active": policy.active,
     }
+
+
+def _diagnostics(sol: dual.DualSolution, policy: PolicyParams, options, rewards, n_options):
+    onehot = jax.nn.one_hot(options, n_options)
+    count = jnp.sum(onehot, axis=0)
+    option_reward = jnp.sum(onehot * rewards[:, None], axis=0) / jnp.maximum(count, 1)
+    return {**solver_info(sol, policy), "option_samples": count, "option_reward": option_reward}
 
 
 def reps(action_dim: int, context_dim: int = 0, **kwargs) -> HiREPS:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from hireps_jax import dual, dual_stages
-from hireps_jax.hireps import Buffer, HiREPS, _insert
+from hireps_jax.hireps import Buffer, HiREPS, solver_info
 from hireps_jax.policies import PolicyParams
 
 
@@ -189,18 +189,7 @@ class SequencingHiREPS:
 
     def _diagnostics(self, sol: dual.DualSolution, policy: PolicyParams, episodes: Episodes):
         return {
-            "dual": sol.value,
-            "eta": sol.eta,
-            "xi": sol.xi,
-            "kl": sol.kl,
-            "entropy": sol.entropy,
-            "kappa_abs": sol.kappa,
-            "active_options": jnp.sum(policy.active, axis=-1),
-            "solver_iterations": sol.iterations,
-            "converged": sol.converged,
-            "entropy_fallback": jnp.any(sol.entropy_fallback),
+            **solver_info(sol, policy),  # stage axis (K'...) on eta, xi, kl, entropy, kappa_abs
             "stage_reward": jnp.mean(episodes.rewards, axis=0),
             "final_reward": jnp.mean(episodes.final_rewards),
-            "option_mean": policy.mean,  # (K, O, da)
-            "option_active": policy.active,  # (K, O)
         }

@@ -31,29 +31,18 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from hireps_jax.task import TaskBase, TaskState
+
 EnvState = Any
-TaskState = Any
 
 
 @dataclasses.dataclass(frozen=True)
-class StepTask:
+class StepTask(TaskBase):
     """Base class. Subclasses set the dims and override reset/observe/step."""
 
     state_dim: int = 1
     action_dim: int = 1
     n_stages: int = 1
-
-    @property
-    def name(self) -> str:
-        return type(self).__name__
-
-    @property
-    def action_low(self) -> tuple[float, ...]:
-        return (-1.0,) * self.action_dim
-
-    @property
-    def action_high(self) -> tuple[float, ...]:
-        return (1.0,) * self.action_dim
 
     @property
     def state_low(self) -> tuple[float, ...]:
@@ -63,10 +52,6 @@ class StepTask:
     @property
     def state_high(self) -> tuple[float, ...]:
         return (1.0,) * self.state_dim
-
-    def init(self, key: jax.Array) -> TaskState:
-        del key
-        return ()
 
     def reset(self, key: jax.Array, task_state: TaskState) -> EnvState:
         raise NotImplementedError

@@ -19,19 +19,11 @@ import jax.numpy as jnp
 TaskState = Any
 
 
-@dataclasses.dataclass(frozen=True)
-class EpisodicTask:
-    """Base class. Subclasses set the dims and override the methods.
+class TaskBase:
+    """What every task has: a name, a box of admissible actions (default [-1, 1]
+    per dimension; runners clip to it) and per-seed randomness fixed for a run."""
 
-    Attributes:
-      context_dim: size of s (0 for tasks without context).
-      action_dim: size of a.
-      action_low / action_high: the admissible box for a, used for initial
-        policies and for counting modes; a tuple of floats of length action_dim.
-    """
-
-    context_dim: int = 0
-    action_dim: int = 1
+    action_dim: int
 
     @property
     def name(self) -> str:
@@ -45,6 +37,26 @@ class EpisodicTask:
     def action_high(self) -> tuple[float, ...]:
         return (1.0,) * self.action_dim
 
+    def init(self, key: jax.Array) -> TaskState:
+        """Per-seed task randomness, fixed for a whole run. Default: none."""
+        del key
+        return ()
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodicTask(TaskBase):
+    """Base class. Subclasses set the dims and override the methods.
+
+    Attributes:
+      context_dim: size of s (0 for tasks without context).
+      action_dim: size of a.
+      action_low / action_high: the admissible box for a, used for initial
+        policies and for counting modes; a tuple of floats of length action_dim.
+    """
+
+    context_dim: int = 0
+    action_dim: int = 1
+
     @property
     def context_low(self) -> tuple[float, ...]:
         return (0.0,) * self.context_dim
@@ -52,11 +64,6 @@ class EpisodicTask:
     @property
     def context_high(self) -> tuple[float, ...]:
         return (0.0,) * self.context_dim
-
-    def init(self, key: jax.Array) -> TaskState:
-        """Per-seed task randomness, fixed for a whole run. Default: none."""
-        del key
-        return ()
 
     def sample_context(self, key: jax.Array, task_state: TaskState) -> jax.Array:
         """One context s ~ p0(s), shape (context_dim,)."""

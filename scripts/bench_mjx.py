@@ -128,8 +128,8 @@ LEARNING = {  # name -> (config, variant, backends)
 def bench_learning(seeds_list, iterations, results):
     for name, (cfg_file, variant, backends) in LEARNING.items():
         for backend in backends:
-            cfg = config.load(ROOT / "configs" / cfg_file, {"task.physics": backend})
-            cfg = config.variants(cfg)[variant]
+            cfg = config.variants(config.load(ROOT / "configs" / cfg_file))[variant]
+            cfg = config.validate(cfg.model_dump(exclude={"variants"}), {"task.physics": backend})
             exp = build.experiment(cfg)
             hp = build.hyperparameters(cfg, exp.learner)
             for n_seeds in seeds_list:

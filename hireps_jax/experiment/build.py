@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import envs
 from hireps_jax import features
-from hireps_jax.baselines import PIBB, EvosaxLearner
 from hireps_jax.experiment.config import ExperimentConfig
 from hireps_jax.experiment.runner import Experiment
 from hireps_jax.experiment.step_runner import InfiniteExperiment, SequencingExperiment
@@ -28,6 +27,8 @@ def learner(cfg: ExperimentConfig, task):
     init_mean = tuple(a.init_mean) if a.init_mean is not None else _box_centre(task)
     if a.name in ("hireps", "reps"):
         return _hireps(cfg, task, task.context_dim, cfg.samples_per_iteration)
+    from hireps_jax.baselines import PIBB, EvosaxLearner  # evosax only when a baseline runs
+
     if a.name == "pibb":
         return PIBB(action_dim=task.action_dim, init_mean=init_mean)
     return EvosaxLearner(

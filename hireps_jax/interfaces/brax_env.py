@@ -22,6 +22,10 @@ observation or reward becomes non-finite (it cannot raise under jit): that
 decision then returns reward 0 and a zero observation, and
 `metrics["physics_failure"]` is 1, so the AutoResetWrapper restarts the episode.
 
+Observations: `task.observe(...)`, or `observation_fn(task.observe(...))` if
+given (a jittable map of one observation vector, e.g. an angle to its cosine and
+sine to remove a wrap discontinuity); `observation_size` follows its output.
+
 Brax 0.14.2's trainers call `jax.device_put_replicated`, which jax 0.10 removed
 from its namespace (the implementation is still in jax._src.api);
 `enable_brax_training()`, run on import of this module, puts it back (and
@@ -29,6 +33,8 @@ from its namespace (the implementation is still in jax._src.api);
 """
 
 from __future__ import annotations
+
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -55,7 +61,12 @@ enable_brax_training()
 class BraxStepTaskEnv(Env):
     """A `StepTask` behind Brax's `Env` interface (reset(rng) / step(state, action))."""
 
-    def __init__(self, task: StepTask, episode_length: int | None = None):
+    def __init__(
+        self,
+        task: StepTask,
+        episode_length: int | None = None,
+        observation_fn: Callable[[jax.Array], jax.Array] | None = None,
+    ):
         if not isinstance(task, StepTask):
             raise TypeError(f"task must be a StepTask instance, got {type(task).__name__}")
         if episode_length is not None and (
@@ -76,10 +87,18 @@ class BraxStepTaskEnv(Env):
         self.episode_length = None if episode_length is None else int(episode_length)
         self._low = low
         self._high = high
+        self.observation_fn = observation_fn
+        size = task.state_dim
+        if observation_fn is not None:
+            out = jax.eval_shape(observation_fn, jax.ShapeDtypeStruct((task.state_dim,), jnp.float32))
+            if len(out.shape) != 1:
+                raise ValueError(f"observation_fn must return a vector, got shape {out.shape}")
+            size = int(out.shape[0])
+        self._observation_size = size
 
     @property
     def observation_size(self) -> int:
-        return self.task.state_dim
+        return self._observation_size
 
     @property
     def action_size(self) -> int:
@@ -96,11 +115,18 @@ class BraxStepTaskEnv(Env):
         low, high = jnp.asarray(self._low), jnp.asarray(self._high)
         return self.task.clip(low + 0.5 * (u + 1.0) * (high - low))
 
+    def observe(self, task_state, env) -> jax.Array:
+        """The agent's observation of `env` (float32 vector)."""
+        obs = jnp.asarray(self.task.observe(task_state, env), jnp.float32)
+        if self.observation_fn is not None:
+            obs = jnp.asarray(self.observation_fn(obs), jnp.float32)
+        return obs
+
     def reset(self, rng: jax.Array) -> State:
         rng, k_task, k_reset = jax.random.split(rng, 3)
         task_state = self.task.init(k_task)
         env = self.task.reset(k_reset, task_state)
-        obs = jnp.asarray(self.task.observe(task_state, env), jnp.float32)
+        obs = self.observe(task_state, env)
         zero = jnp.float32(0.0)
         return State(
             pipeline_state={"env": env, "decision": jnp.int32(0)},
@@ -123,7 +149,7 @@ class BraxStepTaskEnv(Env):
                 decision == self.episode_length, self.task.final_reward(task_state, env), 0.0
             ).astype(jnp.float32)
         reward = reward + final
-        obs = jnp.asarray(self.task.observe(task_state, env), jnp.float32)
+        obs = self.observe(task_state, env)
         ok = jnp.asarray(self.task.physics_ok(env)) & jnp.all(jnp.isfinite(obs)) & jnp.isfinite(reward)
         failed = (~ok).astype(jnp.float32)
         info = dict(state.info)
