@@ -125,7 +125,8 @@ LEARNING = {  # name -> (config, variant, backends)
 }
 
 
-def bench_learning(seeds_list, iterations, results):
+def bench_learning(seeds_list, iterations, record, out):
+    results = record["results"]
     for name, (cfg_file, variant, backends) in LEARNING.items():
         for backend in backends:
             cfg = config.variants(config.load(ROOT / "configs" / cfg_file))[variant]
@@ -153,6 +154,7 @@ def bench_learning(seeds_list, iterations, results):
                 print(f"{name:12s} {backend:8s} {n_seeds:4d} seeds: {iterations / dt:8.3f} it/s, "
                       f"{iterations * n_seeds / dt:9.1f} it·seeds/s (first iteration incl. "
                       f"compile {first:.1f} s)", flush=True)
+                _write(out, record, quiet=True)
 
 
 def main(argv=None):
@@ -185,7 +187,7 @@ def main(argv=None):
     print(f"jax {jax.__version__} ({jax.default_backend()}), mujoco {mujoco.__version__}, "
           f"{record['host']['cpus']} CPUs: {record['host']['cpu']}")
     if args.learning:
-        bench_learning(args.seeds, args.iterations, record["results"])
+        bench_learning(args.seeds, args.iterations, record, args.out)
         _write(args.out, record)
         return
     print(f"{'task':10s} {'backend':9s} {'B':>5s} {'decisions/s':>12s} {'phys steps/s':>13s} "
@@ -211,13 +213,15 @@ def main(argv=None):
                 record["results"].append(res)
                 print(f"{name:10s} {backend:9s} {b:5d} {b / t:12.1f} {b * n / t:13.3g} "
                       f"{loop_s / t:9.2f} {c:9.1f}", flush=True)
+            _write(args.out, record, quiet=True)  # keep what is measured if a later row hangs
     _write(args.out, record)
 
 
-def _write(out, record):
+def _write(out, record, quiet=False):
     if out:
         atomic_write_bytes(Path(out), json.dumps(record, indent=1).encode())
-        print(f"wrote {out}")
+        if not quiet:
+            print(f"wrote {out}")
 
 
 if __name__ == "__main__":
