@@ -333,7 +333,9 @@ def solve(
     dropped for that update (`kappa` = ∞). Should the solve still fail, or ξ
     sit at its bound ξ_max, the update falls back to KL-bounded weights
     without the entropy bound (η by bisection so that KL = ε, θ = 0) and
-    `entropy_fallback` says so. `entropy=False` (static) skips the entropy term
+    `entropy_fallback` says so (with successor features, A.29, the fallback
+    minimises the dual without the entropy term instead, keeping the value
+    function). `entropy=False` (static) skips the entropy term
     altogether (REPS, κ = ∞); with no value features either, η is the only
     variable and is found by bisection on ∂g/∂η = ε - KL (no iterative solver).
     """
@@ -357,14 +359,22 @@ def solve(
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
     if entropy:
-        # fallback: KL-bounded weights by bisection on η, no entropy bound, θ = 0
-        rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
-        log_eta0, _, kl0 = _bisect_eta(std_problem, rewards)
         fallback = _entropy_on(std_problem) & (~converged | (xi > 0.99 * XI_MAX))
-        eta = jnp.where(fallback, jnp.exp(log_eta0), eta)
-        theta = jnp.where(fallback, 0.0, theta)
+        if problem.phi_next is None:
+            # episodic: KL-bounded weights by bisection on η, no entropy bound, θ = 0
+            rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
+            log_eta0, _, kl0 = _bisect_eta(std_problem, rewards)
+            eta0, theta0, conv0 = jnp.exp(log_eta0), jnp.zeros_like(theta), kl0 <= std_problem.epsilon + 1e-3
+        else:
+            # with successor features θ = 0 would make the weights myopic: solve again
+            # without the entropy bound (η, θ)
+            kl_only = std_problem._replace(kappa=jnp.float32(jnp.inf))
+            (eta0, _, theta0), it0, conv0 = run(kl_only, maxiter, tol, l2)
+            iterations = iterations + jnp.where(fallback, it0, 0)
+        eta = jnp.where(fallback, eta0, eta)
+        theta = jnp.where(fallback, theta0, theta)
         xi = jnp.where(fallback, 0.0, xi)
-        converged = jnp.where(fallback, kl0 <= std_problem.epsilon + 1e-3, converged)
+        converged = jnp.where(fallback, conv0, converged)
         std_problem = std_problem._replace(
             kappa=jnp.where(fallback, jnp.inf, std_problem.kappa)
         )

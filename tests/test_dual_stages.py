@@ -196,3 +196,16 @@ def test_infinite_weights_meet_the_kl_bound_and_stationarity(kappa):
     w = np.exp(np.asarray(sol.log_weights)).sum(1)
     resid = w @ np.asarray(problem.phi_next - problem.phi)
     assert np.max(np.abs(resid)) <= 1e-2
+
+
+def test_infinite_fallback_keeps_the_value_function():
+    """When the entropy-bounded solve fails, A.29 is solved again without the
+    entropy term: KL = ε and feature matching still hold (θ is not dropped)."""
+    problem = infinite_problem(2, kappa=0.45)
+    failing = jit0(functools.partial(dual.solve, maxiter=2000, tol=1e-12))  # tol unreachable
+    sol = failing(problem)
+    assert bool(sol.entropy_fallback) and bool(sol.converged)
+    assert abs(float(sol.kl) - 0.5) <= 5 * TOL
+    assert np.any(np.abs(np.asarray(sol.theta)) > 1e-3)
+    w = np.exp(np.asarray(sol.log_weights)).sum(1)
+    assert np.max(np.abs(w @ np.asarray(problem.phi_next - problem.phi))) <= 1e-2
