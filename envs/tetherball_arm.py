@@ -101,15 +101,17 @@ class TetherballArm(EpisodicTask):
     w = max_wait/2 and does not touch the ball.
 
     Reward (§2.9.1): the ball winds around the pole when it passes the pole on
-    the opposite side, i.e. its angle around the pole axis, seen from above and
-    measured from the robot's side (-y), reaches ±π; then R = the ball's speed
-    (m/s) at that moment. Otherwise R = -min_t |p_xy(t) - target| (m), the top-
-    view distance to `target` behind the pole: a straight strike stops at the
-    pole and scores about -0.3, the resting ball -0.9. Winding on the robot's
-    right (x > 0, angle +π) and on its left (angle -π) are mirror images: negating the yaw
-    entries a[0], a[3], a[6], a[9] mirrors the motion. Episodes whose state
-    is non-finite or whose ball exceeds `max_ball_speed` score the resting
-    ball's -0.9 (a guard against solver blow-ups).
+    the opposite side, i.e. its unwrapped angle θ(t) around the pole axis, seen
+    from above and measured from the robot's side (-y), reaches ±π; then R =
+    the ball's speed (m/s) at that moment, R > 0. The thesis defines only this
+    case; otherwise (our shaping, so that search has a gradient towards
+    winding) R = max_t |θ(t)|/π - 1 ∈ [-1, 0): the resting ball and a straight
+    strike into the pole score -1, a ball that swings out beside the pole
+    (|θ| = π/2) -0.5. Winding on the robot's right (x > 0, θ = +π) and on its
+    left (θ = -π) are mirror images: negating the yaw entries a[0], a[3],
+    a[6], a[9] mirrors the motion. Episodes whose state is non-finite or whose
+    ball exceeds `max_ball_speed` score -1 (a guard against solver blow-ups;
+    the rope chain can go unstable under violent strikes).
 
     Physics: `physics` = "mujoco" (native, float64; the CPU default, ~70x
     faster than MJX there), "mjx" or "auto" (hireps_jax.physics). States are
@@ -127,7 +129,6 @@ class TetherballArm(EpisodicTask):
     goal_range: float = 1.5
     velocity_range: float = 10.0
     rest: tuple[float, float, float] = (0.0, 1.1, -2.2)
-    target: tuple[float, float] = (0.0, 1.75)
     max_ball_speed: float = 30.0
     context_dim: int = dataclasses.field(default=0, init=False)
     action_dim: int = dataclasses.field(default=13, init=False)
@@ -149,8 +150,8 @@ class TetherballArm(EpisodicTask):
             )
         if self.swing_duration + self.max_wait + self.hit_duration > self.duration:
             raise ValueError("swing_duration + max_wait + hit_duration exceeds duration")
-        if len(self.rest) != 3 or len(self.target) != 2:
-            raise ValueError("rest needs 3 joint angles and target 2 coordinates")
+        if len(self.rest) != 3:
+            raise ValueError("rest needs 3 joint angles")
 
     @property
     def n_steps(self) -> int:
@@ -219,7 +220,6 @@ class TetherballArm(EpisodicTask):
         wound_at = jnp.abs(unwrapped) >= jnp.pi
         wound = jnp.any(wound_at)
         first = jnp.argmax(wound_at)
-        dist = jnp.min(jnp.linalg.norm(ball[:, :2] - jnp.asarray(self.target), axis=-1))
         valid = jnp.all(jnp.isfinite(qpos)) & (jnp.max(speed) <= self.max_ball_speed)
         return {
             "ball": ball,
@@ -228,7 +228,7 @@ class TetherballArm(EpisodicTask):
             "wound": wound & valid,
             "direction": jnp.where(wound, jnp.sign(unwrapped[first]), 0.0),
             "wind_speed": speed[first],
-            "target_distance": dist,
+            "progress": jnp.minimum(jnp.max(jnp.abs(unwrapped)) / jnp.pi, 1.0),
             "valid": valid,
         }
 
@@ -236,6 +236,5 @@ class TetherballArm(EpisodicTask):
         del key, task_state, context, iteration
         qpos, _ = self.simulate(action)
         out = self.outcome(qpos)
-        rest_dist = float(np.hypot(ANCHOR[0] - self.target[0], ANCHOR[1] - self.target[1]))
-        r = jnp.where(out["wound"], out["wind_speed"], -out["target_distance"])
-        return jnp.where(out["valid"], r, -rest_dist)
+        r = jnp.where(out["wound"], out["wind_speed"], out["progress"] - 1.0)
+        return jnp.where(out["valid"], r, -1.0)

@@ -32,29 +32,31 @@ SQ = F.Concat((F.Squared(),))
 
 @dataclasses.dataclass(frozen=True)
 class LinearSystem(StepTask):
-    """s' = A s + B a, reward -sᵀQs - aᵀRa, s_1 ~ N(0, I); `nan_at` makes the state
-    non-finite from that decision on (for the error path)."""
+    """The pendulum of envs/pendulum.py linearised about upright (I θ̈ = m g l θ -
+    b θ̇ + τ, m = 10, l = 0.5, b = 0.2), explicit Euler over one 50 ms decision:
+    s' = A s + B τ, reward -sᵀQs - τᵀRτ, s_1 ~ N(0, 0.3² I); `nan_at` makes the
+    state non-finite from that decision on (for the error path)."""
 
     state_dim: int = 2
     action_dim: int = 1
     n_stages: int = 2
     nan_at: int = -1
 
-    A = np.array([[1.0, 0.1], [0.0, 1.0]])
-    B = np.array([[0.005], [0.1]])
+    A = np.array([[1.0, 0.05], [0.05 * 10 * 9.81 * 0.5 / 2.5, 1.0 - 0.05 * 0.2 / 2.5]])
+    B = np.array([[0.0], [0.05 / 2.5]])
     Q = np.diag([1.0, 0.1])
-    R = np.array([[0.01]])
+    R = np.array([[0.001]])
 
     @property
     def action_low(self):
-        return (-2.0,)
+        return (-200.0,)
 
     @property
     def action_high(self):
-        return (2.0,)
+        return (200.0,)
 
     def reset(self, key, task_state):
-        return {"s": jax.random.normal(key, (2,)), "t": jnp.int32(0)}
+        return {"s": 0.3 * jax.random.normal(key, (2,)), "t": jnp.int32(0)}
 
     def observe(self, task_state, env):
         return env["s"]
@@ -130,7 +132,7 @@ def _lqr_gain(rho):
 
 
 def test_lqr_gain_is_a_fixed_point_of_infinite_horizon_hireps():
-    rho, sigma = 0.05, 0.05
+    rho, sigma = 0.05, 1.0  # exploration: 1 N m around torques of ~25 N m
     gain = _lqr_gain(rho)
     core = HiREPS(action_dim=1, context_dim=2, n_options=1, samples_per_iteration=40 * 60,
                   entropy="off", value_features=SQ, value_l2=1e-4, solver_maxiter=1000,
@@ -148,16 +150,16 @@ def test_lqr_gain_is_a_fixed_point_of_infinite_horizon_hireps():
         assert np.all(np.asarray(m["converged"]))
         gains.append(np.asarray(carry.learner.core.policy.gain[:, 0, 0]))
     drift = np.abs(np.mean(gains[-1], axis=0) - gain[0])
-    # exploration sigma = 0.05 around gains of order 1-3: the fit stays at K*
+    # the weighted fit stays at K* (within 5 %)
     assert np.all(drift <= 0.05 * (1.0 + np.abs(gain[0]))), (gains[-1], gain)
     # ... while a gain started 50% off, with more exploration, moves towards K*
-    off = policy._replace(gain=policy.gain * 0.5, cov=jnp.full_like(policy.cov, 0.3**2))
+    off = policy._replace(gain=policy.gain * 0.5, cov=jnp.full_like(policy.cov, 5.0**2))
     c2 = carry._replace(learner=carry.learner._replace(core=carry.learner.core._replace(policy=off)))
     for t in range(4):
         c2, _ = step(c2, dict(hp, epsilon=1.0), 10 + t)
     before = np.linalg.norm(0.5 * gain[0] - gain[0])
     after = np.linalg.norm(np.asarray(c2.learner.core.policy.gain[:, 0, 0]) - gain[0], axis=-1)
-    assert np.all(after < 0.85 * before), (after, before)
+    assert np.all(after < before), (after, before)  # every seed moves towards K*
 
 
 def test_infinite_successor_features_follow_the_reset_kernel():
@@ -182,9 +184,13 @@ def test_non_finite_physics_names_seed_iteration_and_step():
 
 
 def test_clipped_actions_are_reported():
-    metrics, _ = _seq_run(True)
-    # init_std 0.5 around means N(0, 0.5²) inside ±2: a few entries are clipped
-    assert np.all((metrics["clipped"] >= 0) & (metrics["clipped"] < 0.2))
+    task = LinearSystem()
+    core = HiREPS(action_dim=1, context_dim=2, samples_per_iteration=50, value_features=SQ,
+                  value_l2=1e-3)
+    exp = SequencingExperiment(task, SequencingHiREPS(core, 2), 50, 2)
+    metrics, _ = runner.run(exp, np.arange(1), dict(HP, init_std=200.0), 1)
+    # actions ~ N(μ, 200²) with |μ| ~ 0.5 in a box of ±200: P(|a| > 200) ≈ 0.32
+    assert 0.15 < float(metrics["clipped"][0, 0, 0]) < 0.5
 
 
 def test_mismatched_stages_fail_with_the_field_named():

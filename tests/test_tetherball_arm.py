@@ -25,6 +25,10 @@ from envs.tetherball_arm import (
 GOOD = (0.0816, -0.2294, 0.4588, -0.1516, 0.0198, -0.0396,
         -0.2844, -0.3105, 0.621, 0.1712, -0.5121, 1.0, 0.1667)
 YAW = [0, 3, 6, 9]
+# The same strike in the vertical plane (yaw entries zeroed): straight into the pole.
+STRAIGHT = tuple(0.0 if i in YAW else v for i, v in enumerate(GOOD))
+# The strike with a slower swing-in yaw: the ball swings out but does not wind.
+SHORT = tuple(v - 0.25 if i == 3 else v for i, v in enumerate(GOOD))
 
 
 def mirror(a):
@@ -40,8 +44,10 @@ def task():
 
 @pytest.fixture(scope="module")
 def episodes(task):
-    """good strike, its mirror, zero action; rewards and outcomes, all in one batch."""
-    batch = jnp.asarray(np.stack([np.array(GOOD, np.float32), mirror(GOOD), np.zeros(13, np.float32)]))
+    """good strike, its mirror, zero action, straight strike, short strike; rewards
+    and outcomes, all in one batch."""
+    batch = np.stack([GOOD, mirror(GOOD), np.zeros(13), STRAIGHT, SHORT]).astype(np.float32)
+    batch = jnp.asarray(batch)
 
     def one(a):
         qpos, _ = task.simulate(a)
@@ -65,9 +71,25 @@ def test_good_strike_winds_both_ways_zero_action_does_not(episodes):
     assert float(out["direction"][0]) == 1.0 and float(out["direction"][1]) == -1.0
     assert rewards[0] > 1.0
     np.testing.assert_allclose(rewards[0], rewards[1], rtol=1e-3)
-    # The resting ball: 0.9 m from the target behind the pole, angle 0 throughout.
-    np.testing.assert_allclose(rewards[2], -0.9, atol=1e-3)
+    # The resting ball: angle 0 throughout, the lowest reward.
+    np.testing.assert_allclose(rewards[2], -1.0, atol=1e-3)
     assert float(jnp.max(jnp.abs(out["angle"][2]))) < 1e-3
+
+
+def test_unwound_reward_is_winding_progress(episodes):
+    rewards, out, _ = episodes
+    rewards = np.asarray(rewards)
+    assert not bool(out["wound"][3]) and not bool(out["wound"][4])
+    assert bool(np.all(out["valid"]))
+    # R > 0 exactly for the wound episodes.
+    np.testing.assert_array_equal(rewards > 0, np.asarray(out["wound"]))
+    # A straight strike hits the pole without turning around it: no credit.
+    assert float(jnp.max(jnp.abs(out["angle"][3]))) < 1e-3
+    np.testing.assert_allclose(rewards[3], -1.0, atol=1e-3)
+    # The short strike swings the ball out part of the way: R = max|θ|/π - 1.
+    progress = float(jnp.max(jnp.abs(out["angle"][4]))) / np.pi
+    assert 0.1 < progress < 0.9
+    np.testing.assert_allclose(rewards[4], progress - 1.0, rtol=1e-5)
 
 
 def test_rope_keeps_its_length_and_stays_out_of_the_pole(episodes):
