@@ -330,10 +330,11 @@ def solve(
     H_min)) with H_min from `min_entropy` and H_q the entropy under q: the
     update then separates the options as far as it may (`kappa` in the
     solution). Where H_q ≈ H_min (identical options) the bound is void and
-    dropped for that update (`kappa` = ∞). Should the solve still fail, or ξ
-    sit at its bound ξ_max, the update falls back to KL-bounded weights
-    without the entropy bound (η by bisection so that KL = ε, θ = 0) and
-    `entropy_fallback` says so (with successor features, A.29, the fallback
+    dropped for that update (`kappa` = ∞). Should the solve still fail (also
+    without an entropy bound, when value features make it iterative), or ξ sit
+    at its bound ξ_max, the update falls back to KL-bounded weights without
+    the entropy bound and the feature matching (η by bisection so that KL = ε,
+    θ = 0) and `entropy_fallback` says so (with successor features, A.29, the fallback
     minimises the dual without the entropy term instead, keeping the value
     function). `entropy=False` (static) skips the entropy term
     altogether (REPS, κ = ∞); with no value features either, η is the only
@@ -358,19 +359,20 @@ def solve(
         (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol, l2)
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
-    if entropy:
-        fallback = _entropy_on(std_problem) & (~converged | (xi > 0.99 * XI_MAX))
-        if problem.phi_next is None:
-            # episodic: KL-bounded weights by bisection on η, no entropy bound, θ = 0
-            rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
-            log_eta0, _, kl0 = _bisect_eta(std_problem, rewards)
-            eta0, theta0, conv0 = jnp.exp(log_eta0), jnp.zeros_like(theta), kl0 <= std_problem.epsilon + 1e-3
-        else:
+    if entropy or problem.phi.shape[1] > 0:
+        on = _entropy_on(std_problem)
+        fallback = ~converged | (on & (xi > 0.99 * XI_MAX))
+        if problem.phi_next is not None and entropy:
             # with successor features θ = 0 would make the weights myopic: solve again
             # without the entropy bound (η, θ)
             kl_only = std_problem._replace(kappa=jnp.float32(jnp.inf))
             (eta0, _, theta0), it0, conv0 = run(kl_only, maxiter, tol, l2)
             iterations = iterations + jnp.where(fallback, it0, 0)
+        else:
+            # KL-bounded weights by bisection on η, no entropy bound, θ = 0
+            rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
+            log_eta0, _, kl0 = _bisect_eta(std_problem, rewards)
+            eta0, theta0, conv0 = jnp.exp(log_eta0), jnp.zeros_like(theta), kl0 <= std_problem.epsilon + 1e-3
         eta = jnp.where(fallback, eta0, eta)
         theta = jnp.where(fallback, theta0, theta)
         xi = jnp.where(fallback, 0.0, xi)

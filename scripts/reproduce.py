@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -330,18 +331,34 @@ def check_ball_beam():
                 bool(np.all(at30 > BALANCED)))]
 
 
+def winding_directions(task, means, active):
+    """Per seed: the set of winding directions (+1 right, -1 left) of the active
+    options' mean strikes, by simulating each mean (`TetherballArm.outcome`)."""
+    import jax
+
+    @jax.jit
+    def direction(action):
+        out = task.outcome(task.simulate(action)[0])
+        return jnp.where(out["wound"], out["direction"], 0.0)
+
+    flat = np.asarray(jax.vmap(direction)(jnp.asarray(means.reshape(-1, means.shape[-1]))))
+    flat = flat.reshape(means.shape[:2])
+    return [set(flat[i][active[i] & (flat[i] != 0)].astype(int).tolist()) for i in range(len(flat))]
+
+
 def check_tetherball_arm():
     pts = by_label("tetherball_arm")
     h, r = pts["HiREPS"], pts["REPS"]
     wound = {k: seeds_above(p, 0.0) for k, p in pts.items()}
     m = h["metrics"]
-    yaw = m["option_mean"][:, -1, :, 0]  # (S, O) swing-in yaw of each option
-    good = m["option_active"][:, -1] & (m["option_reward"][:, -1] > 0)
-    both = float(np.mean([(yaw[i][good[i]] > 0).any() and (yaw[i][good[i]] < 0).any()
-                          for i in range(len(yaw))]))
-    ours = (f"HiREPS: wound in {wound['HiREPS']:.0%} of seeds, both modes in {both:.0%}, AUC "
-            f"{fmt(auc(h))}, final {fmt(final(h))}; REPS: wound in {wound['REPS']:.0%}, AUC "
-            f"{fmt(auc(r))}, final {fmt(final(r))}")
+    dirs = winding_directions(envs.make("tetherball-arm"), m["option_mean"][:, -1],
+                              m["option_active"][:, -1])
+    both = float(np.mean([d == {-1, 1} for d in dirs]))
+    ours = (f"HiREPS: wound in {wound['HiREPS']:.0%} of seeds (final mean-policy return > 0), "
+            f"winding directions of the active options' means per seed "
+            f"{[sorted(d) for d in dirs]} (both in {both:.0%}), AUC {fmt(auc(h))}, final "
+            f"{fmt(final(h))}; REPS: wound in {wound['REPS']:.0%}, AUC {fmt(auc(r))}, final "
+            f"{fmt(final(r))}")
     return [row("tetherball-arm", "after 100 iterations the ball winds around in 5/5 trials; "
                 "left and right modes both present; HiREPS learns faster than REPS, same asymptote",
                 ours, wound["HiREPS"] == 1.0 and both > 0.5 and auc(h) > auc(r))]
