@@ -77,9 +77,9 @@ class _ViaPoint:
 class ViaPointSequencing(_ViaPoint, StepTask):
     """Via points with two sequenced DMPs, K = 2 (§2.9.3, Fig 2.12)."""
 
-    state_dim: int = 2
-    action_dim: int = 6
-    n_stages: int = 2
+    state_dim: int = dataclasses.field(default=2, init=False)
+    action_dim: int = dataclasses.field(default=6, init=False)
+    n_stages: int = dataclasses.field(default=2, init=False)
 
     @property
     def action_low(self):
@@ -131,8 +131,8 @@ class ViaPointSequencing(_ViaPoint, StepTask):
 class ViaPointEpisodic(_ViaPoint, EpisodicTask):
     """Via points with one DMP of 10 shape weights + goal (episodic baseline of Fig 2.12b)."""
 
-    context_dim: int = 2
-    action_dim: int = 11
+    context_dim: int = dataclasses.field(default=2, init=False)
+    action_dim: int = dataclasses.field(default=11, init=False)
 
     @property
     def action_low(self):
