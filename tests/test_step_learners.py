@@ -199,3 +199,35 @@ def test_mismatched_stages_fail_with_the_field_named():
         SequencingExperiment(LinearSystem(), SequencingHiREPS(core, 3), 8)
     with pytest.raises(ValueError, match="state_dim"):
         SequencingExperiment(LinearSystem(state_dim=3), SequencingHiREPS(core, 2), 8)
+
+
+def test_episodic_view_is_the_open_loop_sequence():
+    import envs
+
+    view = envs.make("sequence-as-episode", task="viapoint-seq")
+    inner = view.inner
+    assert (view.context_dim, view.action_dim) == (2, 12)
+    ts = view.init(jax.random.PRNGKey(0))
+    s1 = view.sample_context(jax.random.PRNGKey(1), ts)
+    a = jnp.asarray(np.random.default_rng(0).uniform(-6, 6, 12), jnp.float32)  # some outside the box
+    env, total = inner.from_state(ts, s1), 0.0
+    for k in range(2):
+        env, r = inner.step(None, ts, env, inner.clip(a[6 * k : 6 * k + 6]))
+        total += float(r)
+    total += float(inner.final_reward(ts, env))
+    np.testing.assert_allclose(float(jit0(view.reward)(jax.random.PRNGKey(2), ts, s1, a, 0)), total, rtol=1e-5)
+
+
+def test_setting_must_match_the_task():
+    from hireps_jax.experiment import config
+
+    raw = {"name": "x", "task": {"name": "viapoint-seq"}, "setting": "episodic"}
+    with pytest.raises(config.ConfigError, match='set setting = "sequencing" or "infinite"'):
+        config.validate(raw)
+    raw = {"name": "x", "task": {"name": "viapoint"}, "setting": "sequencing"}
+    with pytest.raises(config.ConfigError, match='setting must be "episodic"'):
+        config.validate(raw)
+    raw = {"name": "x", "task": {"name": "pendulum"}, "setting": "infinite",
+           "algorithm": {"name": "cma_es"}}
+    with pytest.raises(config.ConfigError, match="needs algorithm.name"):
+        config.validate(raw)
