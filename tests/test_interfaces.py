@@ -292,6 +292,25 @@ def test_brax_action_mapping_and_physics_failure():
         BraxStepTaskEnv(TASK, episode_length=0)
 
 
+def test_brax_observation_fn_maps_every_observation():
+    def fn(o):
+        return jnp.stack([jnp.cos(o[0]), jnp.sin(o[0]), o[1]])
+
+    plain, mapped = BraxStepTaskEnv(TASK), BraxStepTaskEnv(TASK, observation_fn=fn)
+    assert plain.observation_size == 2 and mapped.observation_size == 3
+    s_plain, s_mapped = plain.reset(jax.random.PRNGKey(3)), mapped.reset(jax.random.PRNGKey(3))
+    np.testing.assert_allclose(s_mapped.obs, fn(s_plain.obs), rtol=1e-6)
+    u = jnp.array([0.3])
+    s_plain, s_mapped = jax.jit(plain.step)(s_plain, u), jax.jit(mapped.step)(s_mapped, u)
+    np.testing.assert_allclose(s_mapped.obs, fn(s_plain.obs), rtol=1e-6)
+    assert float(s_mapped.reward) == float(s_plain.reward)
+    bad = BraxStepTaskEnv(dataclasses.replace(TASK, explode_at=1), observation_fn=fn)
+    state = jax.jit(bad.step)(bad.reset(jax.random.PRNGKey(0)), jnp.zeros(1))
+    assert state.obs.shape == (3,) and float(state.done) == 1.0 and np.all(np.asarray(state.obs) == 0.0)
+    with pytest.raises(ValueError, match="vector"):
+        BraxStepTaskEnv(TASK, observation_fn=lambda o: jnp.outer(o, o))
+
+
 # --- outside gymnasium env -> infinite-horizon HiREPS -------------------------------------
 
 

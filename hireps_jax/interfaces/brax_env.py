@@ -34,7 +34,7 @@ from its namespace (the implementation is still in jax._src.api);
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
