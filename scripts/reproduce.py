@@ -405,7 +405,9 @@ def write_report():
         "",
         f"- Machine: {env.get('host', {}).get('cpu', '?')}, {env.get('host', {}).get('cpus', '?')} "
         f"cores, device {env.get('device', {}).get('kind', '?')}",
-        f"- Seeds: {env.get('seeds', '?')} per point (0..{int(env.get('seeds', 1)) - 1})",
+        "- Seeds per point (0..n-1): " + "; ".join(
+            f"{n} for {', '.join(k for k, r in records.items() if r.get('seeds') == n)}"
+            for n in sorted({r.get("seeds") for r in records.values()}, key=str)),
         f"- Commit(s): {', '.join(sorted({r.get('commit', '?') for r in records.values()}))}",
         f"- jax {env.get('versions', {}).get('jax', '?')}, total wall time "
         f"{sum(r.get('wall_time_s', 0) for r in records.values()):.0f} s",
