@@ -270,7 +270,8 @@ def check_hockey():
     pts = by_label("hockey")
     seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
     zone = float(np.mean(seq["metrics"]["final_reward"][:, -5:]))
-    ours = (f"time-indexed: final mean-policy return {fmt(final(seq))} (zone reward of its "
+    episodes = seq["metrics"]["reward"].shape[1] * 30
+    ours = (f"after {episodes} episodes: time-indexed: final mean-policy return {fmt(final(seq))} (zone reward of its "
             f"samples {fmt(zone)}), AUC {fmt(auc(seq))}; episodic 42-D: final {fmt(final(epi))}, "
             f"AUC {fmt(auc(epi))} (returns = zone reward − Σ per-strike miss distance)")
     return [row("hockey", "sequencing reaches ≈2.3 mean reward after 1500 episodes; episodic "
@@ -354,7 +355,8 @@ def check_tetherball_arm():
     dirs = winding_directions(envs.make("tetherball-arm"), m["option_mean"][:, -1],
                               m["option_active"][:, -1])
     both = float(np.mean([d == {-1, 1} for d in dirs]))
-    ours = (f"HiREPS: wound in {wound['HiREPS']:.0%} of seeds (final mean-policy return > 0), "
+    ours = (f"after {m['reward'].shape[1]} iterations: HiREPS: wound in {wound['HiREPS']:.0%} of "
+            f"seeds (final mean-policy return > 0), "
             f"winding directions of the active options' means per seed "
             f"{[sorted(d) for d in dirs]} (both in {both:.0%}), AUC {fmt(auc(h))}, final "
             f"{fmt(final(h))}; REPS: wound in {wound['REPS']:.0%}, AUC {fmt(auc(r))}, final "
