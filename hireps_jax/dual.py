@@ -303,6 +303,20 @@ def _solve_lbfgsb(problem, maxiter, tol, l2=0.0):
 SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb}
 
 
+def _bisection_fallback(problem: DualProblem, theta):
+    """KL-bounded weights by bisection on η, no entropy bound, θ = 0: (η, θ, KL ok)."""
+    rewards = jnp.broadcast_to(problem.rewards[:, None], problem.valid.shape)
+    log_eta, _, kl = _bisect_eta(problem, rewards)
+    return jnp.exp(log_eta), jnp.zeros_like(theta), kl <= problem.epsilon + 1e-3
+
+
+def _kl_only_met(problem: DualProblem, eta, theta, l2):
+    """The optimality conditions of the entropy-free dual hold at (η, θ)."""
+    _, kl, ent, _ = measures(problem, eta, 0.0, theta)
+    grad_theta = jax.grad(dual_value, argnums=3)(problem, eta, 0.0, theta) + l2 * theta
+    return _constraints_met(problem, kl, ent, eta, 0.0) & _matched(grad_theta, problem.phi, problem.mask)
+
+
 def solve(
     problem: DualProblem,
     solver: str = "optax",
@@ -368,11 +382,14 @@ def solve(
             kl_only = std_problem._replace(kappa=jnp.float32(jnp.inf))
             (eta0, _, theta0), it0, conv0 = run(kl_only, maxiter, tol, l2)
             iterations = iterations + jnp.where(fallback, it0, 0)
+            # ... and if that fails too, the bisection weights below
+            conv0 = conv0 | _kl_only_met(kl_only, eta0, theta0, l2)
+            eta1, theta1, conv1 = _bisection_fallback(std_problem, theta)
+            eta0 = jnp.where(conv0, eta0, eta1)
+            theta0 = jnp.where(conv0, theta0, theta1)
+            conv0 = conv0 | conv1
         else:
-            # KL-bounded weights by bisection on η, no entropy bound, θ = 0
-            rewards = jnp.broadcast_to(std_problem.rewards[:, None], std_problem.valid.shape)
-            log_eta0, _, kl0 = _bisect_eta(std_problem, rewards)
-            eta0, theta0, conv0 = jnp.exp(log_eta0), jnp.zeros_like(theta), kl0 <= std_problem.epsilon + 1e-3
+            eta0, theta0, conv0 = _bisection_fallback(std_problem, theta)
         eta = jnp.where(fallback, eta0, eta)
         theta = jnp.where(fallback, theta0, theta)
         xi = jnp.where(fallback, 0.0, xi)
