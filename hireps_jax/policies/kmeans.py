@@ -34,7 +34,7 @@ def kmeans(points: np.ndarray, k: int, iters: int = 100, seed: int = 0) -> np.nd
     return centres
 
 
-def box_gating(low, high, k: int, n_points: int = 1000, temperature: float = 0.01, seed: int = 0):
+def box_gating(low, high, k: int, n_points: int = 1000, temperature: float = 1e-3, seed: int = 0):
     """Gating parameters (k, 1 + d) on features [1, s] from K-means of `n_points`
     states uniform in [low, high]; as nested tuples (static learner settings)."""
     low, high = np.asarray(low, float), np.asarray(high, float)
