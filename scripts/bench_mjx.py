@@ -125,9 +125,10 @@ LEARNING = {  # name -> (config, variant, backends)
 }
 
 
-def bench_learning(seeds_list, iterations, record, out):
+def bench_learning(seeds_list, iterations, record, out, names=tuple(LEARNING)):
     results = record["results"]
-    for name, (cfg_file, variant, backends) in LEARNING.items():
+    for name in names:
+        cfg_file, variant, backends = LEARNING[name]
         for backend in backends:
             cfg = config.variants(config.load(ROOT / "configs" / cfg_file))[variant]
             cfg = config.validate(cfg.model_dump(exclude={"variants"}), {"task.physics": backend})
@@ -171,6 +172,7 @@ def main(argv=None):
                     help="learning iterations/s of pendulum-inf and hockey instead")
     ap.add_argument("--seeds", type=int, nargs="+", default=[10, 100])
     ap.add_argument("--iterations", type=int, default=2, help="timed iterations (--learning)")
+    ap.add_argument("--learning-tasks", nargs="+", default=list(LEARNING), choices=list(LEARNING))
     args = ap.parse_args(argv)
     batches = args.batches or ([1, 32] if args.quick else [1, 32, 256, 1024])
     loop_rows = args.loop_rows or (8 if args.quick else 64)
@@ -187,7 +189,7 @@ def main(argv=None):
     print(f"jax {jax.__version__} ({jax.default_backend()}), mujoco {mujoco.__version__}, "
           f"{record['host']['cpus']} CPUs: {record['host']['cpu']}")
     if args.learning:
-        bench_learning(args.seeds, args.iterations, record, args.out)
+        bench_learning(args.seeds, args.iterations, record, args.out, args.learning_tasks)
         _write(args.out, record)
         return
     print(f"{'task':10s} {'backend':9s} {'B':>5s} {'decisions/s':>12s} {'phys steps/s':>13s} "
