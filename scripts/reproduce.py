@@ -281,7 +281,7 @@ def check_hockey():
 UPRIGHT = 400.0  # reward_eval_end above this: upright within ~0.2 rad and nearly still
 
 
-def check_pendulum():
+def check_pendulum_options():
     out = []
     pts = by_label("pendulum_options")
     up = {k: seeds_above(p, UPRIGHT, "reward_eval_end") for k, p in pts.items()}
@@ -292,6 +292,11 @@ def check_pendulum():
                    "better than 5 (upright = mean reward > 400 over the evaluation's last fifth)",
                    ours, up["1 sub-policy"] <= 0.2 and up["5 sub-policies"] >= 0.7
                    and final(ten) <= final(five) + 0.1 * abs(final(five))))
+    return out
+
+
+def check_pendulum_hold():
+    out = []
     pts = by_label("pendulum_hold")
     a = {k: auc(p) for k, p in pts.items()}
     ours = "; ".join(f"{k}: AUC {fmt(v)}, upright {seeds_above(pts[k], UPRIGHT, 'reward_eval_end'):.0%}"
@@ -299,6 +304,11 @@ def check_pendulum():
     out.append(row("pendulum-inf", "holding each decision for d > 1 control steps learns faster "
                    "up to d = 5; d > 5 is worse", ours,
                    a["d=1"] < a["d=3"] < a["d=5"] and a["d=10"] < a["d=5"]))
+    return out
+
+
+def check_pendulum_kmeans():
+    out = []
     pts = by_label("pendulum_kmeans")
     up = {k: seeds_above(p, UPRIGHT, "reward_eval_end") for k, p in pts.items()}
     ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, upright {up[k]:.0%}" for k, p in pts.items())
@@ -308,6 +318,11 @@ def check_pendulum():
                    "the learned gating with 5 options is better", ours,
                    all(auc(p) < auc(learned) for p in kmeans.values())
                    and up["K-means gating, 100 options"] < 0.5))
+    return out
+
+
+def check_pendulum_flat():
+    out = []
     pts = by_label("pendulum_flat")
     h, f = pts["HiREPS, 5 linear sub-policies"], pts["flat policy on squared features"]
     early = {k: float(np.mean(p["metrics"]["reward_eval"][:, :10])) for k, p in pts.items()}
@@ -375,16 +390,22 @@ CHECKS = {
     "tetherball_arm": (check_tetherball_arm, ["tetherball_arm"]),
     "viapoint": (check_viapoint, ["viapoint_seq"]),
     "hockey": (check_hockey, ["hockey"]),
-    "pendulum": (check_pendulum, ["pendulum_options", "pendulum_hold", "pendulum_kmeans",
-                                  "pendulum_flat"]),
+    "pendulum options": (check_pendulum_options, ["pendulum_options"]),
+    "pendulum hold": (check_pendulum_hold, ["pendulum_hold"]),
+    "pendulum K-means": (check_pendulum_kmeans, ["pendulum_kmeans"]),
+    "pendulum flat": (check_pendulum_flat, ["pendulum_flat"]),
     "ball_beam": (check_ball_beam, ["ball_beam"]),
 }
+
+
+def _read(path: Path) -> str:
+    return path.read_text() if path.exists() else ""
 
 
 def write_report():
     rows, figures, records = [], [], {}
     for key, (check, names) in CHECKS.items():
-        if not all((RESULTS / n / "record.json").exists() for n in names):
+        if not all('"complete"' in _read(RESULTS / n / "record.json") for n in names):
             rows.append(row(key, "(not run)", "no saved run in results/", None))
             continue
         rows.extend(check())
