@@ -157,14 +157,6 @@ class TetherballArm(EpisodicTask):
     def n_steps(self) -> int:
         return round(self.duration / self.timestep)
 
-    @property
-    def action_low(self) -> tuple[float, ...]:
-        return (-1.0,) * self.action_dim
-
-    @property
-    def action_high(self) -> tuple[float, ...]:
-        return (1.0,) * self.action_dim
-
     def reference(self, action: jax.Array) -> jax.Array:
         """Joint reference (q, q̇) per physics step, (n_steps, 6) = servo controls."""
         a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)

@@ -40,10 +40,6 @@ class InfiniteState(NamedTuple):
     core: HiREPSState  # ring buffer of reuse × M × T samples
     phi_next: jax.Array  # (B, dv): (1 - ρ) φ(s') + ρ φ̂_0 per buffered sample
 
-    @property
-    def policy(self):
-        return self.core.policy
-
 
 @dataclasses.dataclass(frozen=True)
 class InfiniteHiREPS:
