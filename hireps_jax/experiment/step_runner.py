@@ -48,8 +48,38 @@ def _reset(task: StepTask, key, task_state, n):
     return jax.vmap(task.reset, (0, None))(jax.random.split(key, n), task_state)
 
 
+class _StepExperiment:
+    """What both step runners share: init, chunk, and one iteration's
+    explore → tell → evaluate with the mean policy (subclasses give `rollout`)."""
+
+    def init(self, seed, hp) -> Carry:
+        return init_carry(self.task, self.learner, seed, hp)
+
+    def chunk(self, carry: Carry, hp, start, length: int):
+        return scan_iterations(self, carry, hp, start, length)
+
+    def _learn(self, carry: Carry, hp, t):
+        """Returns (carry after the update, exploration batch, evaluation batch, metrics)."""
+        k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
+        learner = self.learner
+
+        def explore(key, *states):
+            return learner.act(key, carry.learner, *states, hp)
+
+        batch, clipped, ok = self.rollout(k_run, carry, self.samples_per_iteration, explore, True)
+        state, info = learner.tell(carry.learner, batch, hp)
+
+        def greedy(key, *states):
+            del key
+            return learner.mean_action(state, *states), jnp.zeros(states[-1].shape[0], jnp.int32)
+
+        carry = carry._replace(learner=state)
+        evald, _, ok_eval = self.rollout(k_eval, carry, self.eval_contexts, greedy, False)
+        return carry, batch, evald, {"clipped": clipped, "physics_ok": ok & ok_eval, **info}
+
+
 @dataclasses.dataclass(frozen=True)
-class SequencingExperiment:
+class SequencingExperiment(_StepExperiment):
     """N episodes of K decisions per iteration; `eval_episodes` with the mean policy."""
 
     task: StepTask
@@ -70,11 +100,9 @@ class SequencingExperiment:
                 f"but the learner was built for {self.learner.samples_per_iteration}"
             )
 
-    def init(self, seed, hp) -> Carry:
-        return init_carry(self.task, self.learner, seed, hp)
-
-    def rollout(self, key, carry: Carry, n: int, policy):
-        """n episodes; policy(key, stage, states) -> (actions, options)."""
+    def rollout(self, key, carry: Carry, n: int, policy, resets: bool = False):
+        """n episodes; policy(key, stage, states) -> (actions, options). (`resets`:
+        unused, episodes always run all K stages.)"""
         task, ts = self.task, carry.task
         k_reset, k_run = jax.random.split(key)
         env = _reset(task, k_reset, ts, n)
@@ -103,31 +131,12 @@ class SequencingExperiment:
         return episodes, jnp.mean(clipped), ok
 
     def iteration(self, carry: Carry, hp, t):
-        k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
-        learner = self.learner
-
-        def explore(key, k, s):
-            return learner.act(key, carry.learner, k, s, hp)
-
-        episodes, clipped, ok = self.rollout(k_run, carry, self.samples_per_iteration, explore)
-        state, info = learner.tell(carry.learner, episodes, hp)
-
-        def greedy(key, k, s):
-            del key
-            return learner.mean_action(state, k, s), jnp.zeros(s.shape[0], jnp.int32)
-
-        evald, _, ok_eval = self.rollout(k_eval, carry._replace(learner=state), self.eval_contexts, greedy)
-        metrics = {
+        carry, episodes, evald, metrics = self._learn(carry, hp, t)
+        return carry, {
             "reward": jnp.mean(_returns(episodes)),
             "reward_eval": jnp.mean(_returns(evald)),
-            "clipped": clipped,
-            "physics_ok": ok & ok_eval,
-            **info,
+            **metrics,
         }
-        return carry._replace(learner=state), metrics
-
-    def chunk(self, carry: Carry, hp, start, length: int):
-        return scan_iterations(self, carry, hp, start, length)
 
 
 def _returns(ep: Episodes):
@@ -135,7 +144,7 @@ def _returns(ep: Episodes):
 
 
 @dataclasses.dataclass(frozen=True)
-class InfiniteExperiment:
+class InfiniteExperiment(_StepExperiment):
     """M rollouts per iteration, each ending at a reset (probability ρ per decision)
     or after `max_steps` decisions; evaluation: `eval_contexts` rollouts of the
     mean policy for `max_steps` decisions without resets. Rewards are reported as
@@ -154,9 +163,6 @@ class InfiniteExperiment:
                 f"InfiniteExperiment: samples_per_iteration (rollouts) = {self.samples_per_iteration} "
                 f"but the learner was built for rollouts = {self.learner.rollouts}"
             )
-
-    def init(self, seed, hp) -> Carry:
-        return init_carry(self.task, self.learner, seed, hp)
 
     def rollout(self, key, carry: Carry, n: int, policy, resets: bool):
         """n rollouts of max_steps decisions; policy(key, states) -> (actions, options)."""
@@ -191,30 +197,11 @@ class InfiniteExperiment:
         return tr, jnp.mean(clipped), ok
 
     def iteration(self, carry: Carry, hp, t):
-        k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
-        learner = self.learner
-
-        def explore(key, s):
-            return learner.act(key, carry.learner, s, hp)
-
-        tr, clipped, ok = self.rollout(k_run, carry, self.samples_per_iteration, explore, True)
-        state, info = learner.tell(carry.learner, tr, hp)
-
-        def greedy(key, s):
-            del key
-            return learner.mean_action(state, s), jnp.zeros(s.shape[0], jnp.int32)
-
-        ev, _, ok_eval = self.rollout(k_eval, carry._replace(learner=state), self.eval_contexts, greedy, False)
-        metrics = {
+        carry, tr, ev, metrics = self._learn(carry, hp, t)
+        return carry, {
             "reward": jnp.sum(tr.rewards * tr.mask) / jnp.maximum(jnp.sum(tr.mask), 1),
             "reward_eval": jnp.mean(ev.rewards),
             # the last fifth of the evaluation rollouts: where the mean policy ends up
-            "reward_eval_end": jnp.mean(ev.rewards[:, -max(1, learner.max_steps // 5) :]),
-            "clipped": clipped,
-            "physics_ok": ok & ok_eval,
-            **info,
+            "reward_eval_end": jnp.mean(ev.rewards[:, -max(1, self.learner.max_steps // 5) :]),
+            **metrics,
         }
-        return carry._replace(learner=state), metrics
-
-    def chunk(self, carry: Carry, hp, start, length: int):
-        return scan_iterations(self, carry, hp, start, length)
