@@ -11,6 +11,8 @@ import jax.numpy as jnp
 from hireps_jax.physics import SimState, Simulator, load_model, resolve_backend
 from hireps_jax.step_task import StepTask
 
+from . import ASSETS
+
 PHYSICS = ("analytic", "mjx", "mujoco", "auto")
 
 
@@ -30,8 +32,8 @@ def _simulator(physics, beam_mass, beam_length, ball_mass, ball_radius, gravity,
         m.opt.timestep = dt
         m.opt.gravity = (0.0, 0.0, -gravity)
 
-    model = load_model("ball_beam.xml", actuators=("beam",), edit=edit)
-    return Simulator(model, physics, source="envs/assets/ball_beam.xml")
+    model = load_model(ASSETS / "ball_beam.xml", actuators=("beam",), edit=edit)
+    return Simulator(model, physics, source=str(ASSETS / "ball_beam.xml"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,9 +18,9 @@ from hireps_jax.task import EpisodicTask
 
 @functools.lru_cache(maxsize=None)
 def _inner(name: str, params: tuple):
-    import envs
+    from hireps_jax import registry
 
-    return envs.make(name, **dict(params))
+    return registry.make(name, **dict(params))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,7 +28,7 @@ class SequenceAsEpisode(EpisodicTask):
     """The step task `task` (a registered name, with `task_params`) as one episode."""
 
     task: str = "hockey"
-    task_params: tuple = ()
+    task_params: tuple | dict = ()
     context_dim: int = dataclasses.field(default=0, init=False)
     action_dim: int = dataclasses.field(default=1, init=False)
 

@@ -12,6 +12,8 @@ import jax.numpy as jnp
 from hireps_jax.physics import Simulator, load_model, resolve_backend
 from hireps_jax.step_task import StepTask
 
+from . import ASSETS
+
 PHYSICS = ("mjx", "mujoco", "auto")
 # Below this, MJX's solver resolves puck impacts wrongly (pucks can pass through
 # each other at few iterations); the native solver converges on its own.
@@ -57,8 +59,8 @@ def _simulator(physics, friction, dt, iterations, timeout_s) -> Simulator:
         m.opt.iterations = iterations
         m.opt.ls_iterations = iterations
 
-    model = load_model("hockey.xml", edit=edit)
-    return Simulator(model, physics, source="envs/assets/hockey.xml", timeout_s=timeout_s)
+    model = load_model(ASSETS / "hockey.xml", edit=edit)
+    return Simulator(model, physics, source=str(ASSETS / "hockey.xml"), timeout_s=timeout_s)
 
 
 class HockeyEnv(NamedTuple):

@@ -12,6 +12,8 @@ import jax.numpy as jnp
 from hireps_jax.physics import SimState, Simulator, load_model, resolve_backend
 from hireps_jax.step_task import StepTask
 
+from . import ASSETS
+
 PHYSICS = ("analytic", "mjx", "mujoco", "auto")
 
 
@@ -30,8 +32,8 @@ def _simulator(physics, mass, length, friction, max_torque, gravity, dt) -> Simu
         m.opt.timestep = dt
         m.opt.gravity = (0.0, 0.0, -gravity)
 
-    model = load_model("pendulum.xml", actuators=("torque",), edit=edit)
-    return Simulator(model, physics, source="envs/assets/pendulum.xml")
+    model = load_model(ASSETS / "pendulum.xml", actuators=("torque",), edit=edit)
+    return Simulator(model, physics, source=str(ASSETS / "pendulum.xml"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,6 +11,8 @@ import numpy as np
 
 from hireps_jax.task import EpisodicTask
 
+from . import ASSETS
+
 MODEL_FILE = "tetherball_arm.xml"
 ARM_JOINTS = ("yaw", "shoulder", "elbow")
 ACTUATORS = ("yaw_p", "shoulder_p", "elbow_p", "yaw_v", "shoulder_v", "elbow_v")
@@ -35,8 +37,8 @@ def simulator(physics: str = "mujoco", timestep: float = 0.002):
     def edit(model):
         model.opt.timestep = timestep
 
-    model = load_model(MODEL_FILE, actuators=ACTUATORS, edit=edit, check_mjx=backend == "mjx")
-    return Simulator(model, backend, source=MODEL_FILE)
+    model = load_model(ASSETS / MODEL_FILE, actuators=ACTUATORS, edit=edit, check_mjx=backend == "mjx")
+    return Simulator(model, backend, source=str(ASSETS / MODEL_FILE))
 
 
 def _quat_to_mat(q: jax.Array) -> jax.Array:

@@ -97,12 +97,12 @@ def plot(
 def tasks():
     """List the registered tasks, their parameters and action boxes (actions outside
     the box are clipped before they are executed; the metric `clipped` counts them)."""
-    import envs
+    from hireps_jax import registry
     from hireps_jax.step_task import StepTask
 
-    for name, description in envs.list_tasks().items():
-        params = ", ".join(envs.allowed_params(name)) or "-"
-        task = envs.make(name)
+    for name, description in registry.list_tasks().items():
+        params = ", ".join(registry.allowed_params(name)) or "-"
+        task = registry.make(name)
         kind = f"step task, {task.n_stages} stage(s)" if isinstance(task, StepTask) else "episodic"
         box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.action_low, task.action_high))
         typer.echo(f"{name:20s} {description}\n{'':20s} {kind}; parameters: {params}\n"

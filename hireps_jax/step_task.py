@@ -70,7 +70,7 @@ class StepTask(TaskBase):
 
     def from_state(self, task_state: TaskState, state: jax.Array) -> EnvState:
         """The env at decision 1 whose observation is `state` (tasks whose state is
-        fully observed implement it; `envs.episodic_view` needs it)."""
+        fully observed implement it; the `sequence-as-episode` task needs it)."""
         raise NotImplementedError(
             f"task {self.name} cannot be rebuilt from an observed state, so it has no "
             "episodic view; implement from_state(task_state, state)"

@@ -1,7 +1,7 @@
 """Throughput of episodic HiREPS: learning iterations × seeds per second.
 
 JAX side: the runner of hireps_jax/experiment/runner.py with a fresh
-`Experiment` on the quadratic bandit (`envs.make("quadratic", action_dim=D)`),
+`Experiment` on the quadratic bandit (`registry.make("quadratic", action_dim=D)`),
 all seeds vmapped, the iterations one `lax.scan` (chunk = iterations). 1 option
 is REPS (`hireps.reps`: O = 1, entropy bound off), 20 options HiREPS with the
 relative entropy bound (κ = 0.9) and random initial option means. Timed after
@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-import envs  # noqa: E402
+from hireps_jax import registry  # noqa: E402
 from hireps_jax import hireps  # noqa: E402
 from hireps_jax.experiment import runner  # noqa: E402
 from hireps_jax.experiment.runner import BatchedRun, Experiment, SolverError, run  # noqa: E402
@@ -205,7 +205,7 @@ def numpy_reps(action_dim: int, samples: int, seeds: int, iterations: int,
                epsilon: float = EPSILON, init_std: float = INIT_STD,
                cov_prior: float = 1.0, cov_floor: float = 1e-8) -> dict:
     """REPS on the quadratic bandit r(a) = -|a - a*|², seeds and iterations looped in Python."""
-    task = envs.make("quadratic", action_dim=action_dim)
+    task = registry.make("quadratic", action_dim=action_dim)
     _, target = task._coefficients()  # a* = b for context_dim = 0
     target = target.astype(np.float64)
     eye = np.eye(action_dim)
@@ -289,7 +289,7 @@ def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -
     record = dict(meta=meta(mode), iterations=iterations, epsilon=EPSILON, init_std=INIT_STD,
                   task="quadratic", results=rows)
     for o, d, n, s in itertools.product(options, dims, samples, seeds):
-        task = envs.make("quadratic", action_dim=d)
+        task = registry.make("quadratic", action_dim=d)
         learner = make_learner(o, d, n)
         j = time_jax(task, learner, n, s, iterations, jax_hp(learner, o))
         key = (d, n, s)
@@ -329,7 +329,7 @@ def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -
 
 def device_report(seeds_list, iterations, out: Path) -> list:
     print("jax.devices():", jax.devices())
-    task = envs.make("puddle")
+    task = registry.make("puddle")
     samples = 10
     learner = hireps.HiREPS(task.action_dim, n_options=2, samples_per_iteration=samples)
     hp = jax_hp(learner, 2, init_std=3.0, init_mean_std=1.0)

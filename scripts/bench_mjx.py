@@ -43,7 +43,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-import envs
+import hireps_envs.hockey
+
+from hireps_jax import registry
 import hireps_jax  # noqa: F401  (CPU XLA flags, incl. the MJX hang fix, before jax starts)
 from hireps_jax.experiment import build, config, runner
 from hireps_jax.experiment.store import atomic_write_bytes, environment_record
@@ -78,7 +80,7 @@ def _batch(task, b):
     lo, hi = jnp.asarray(task.action_low), jnp.asarray(task.action_high)
     actions = lo + (hi - lo) * jax.random.uniform(jax.random.PRNGKey(1), (b, task.action_dim))
     if type(task).__name__ == "Hockey":  # strikes that do reach the target puck
-        actions = jnp.broadcast_to(jnp.array(envs.hockey.HOME + (0, -1.0, 0, 0, 0, -2.5, 0)), actions.shape)
+        actions = jnp.broadcast_to(jnp.array(hireps_envs.hockey.HOME + (0, -1.0, 0, 0, 0, -2.5, 0)), actions.shape)
     return keys, ts, env, actions
 
 
@@ -196,14 +198,14 @@ def main(argv=None):
           f"{'x mj_step':>9s} {'compile s':>9s}")
     for name in args.tasks:
         for b in batches:
-            base_task = envs.make(name, physics="mujoco")
+            base_task = registry.make(name, physics="mujoco")
             n = _physics_steps(base_task)
             loop_s = bench_mj_step(base_task, b, loop_rows)
             rows = [("mj_step", loop_s, 0.0)]
             for backend in args.backends:
                 if backend == "analytic" and name == "hockey":
                     continue
-                t, c = bench_jax(envs.make(name, physics=backend), b)
+                t, c = bench_jax(registry.make(name, physics=backend), b)
                 rows.append((backend, t, c))
             for backend, t, c in rows:
                 res = {

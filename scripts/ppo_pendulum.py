@@ -68,7 +68,7 @@ import numpy as np  # noqa: E402
 from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 from brax.training.agents.ppo import train as ppo  # noqa: E402
 
-from envs.pendulum import Pendulum  # noqa: E402
+from hireps_envs.pendulum import Pendulum  # noqa: E402
 from hireps_jax.experiment import store  # noqa: E402
 from hireps_jax.interfaces.brax_env import BraxStepTaskEnv  # noqa: E402
 

@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import hireps_jax  # noqa: E402,F401  (sets XLA flags)
-from envs.tetherball import count_modes  # noqa: E402
-import envs  # noqa: E402
+from hireps_envs.tetherball import count_modes  # noqa: E402
+from hireps_jax import registry  # noqa: E402
 from hireps_jax.experiment import config, plots, store, sweep  # noqa: E402
 
 RESULTS = ROOT / "results"
@@ -116,7 +116,7 @@ def covered_goals(point, goals, radius=0.3):
 
 def check_bimodal():
     pts = by_label("bimodal")
-    task = envs.make("bimodal")
+    task = registry.make("bimodal")
     goals = np.array([task.goal1, task.goal2])
     both = {k: float(np.mean(covered_goals(p, goals) == 2)) for k, p in pts.items()}
     early = {k: float(np.mean(p["metrics"]["reward"][:, :10])) for k, p in pts.items()}
@@ -183,7 +183,7 @@ def check_tetherball():
     same_level = abs(final(r) - final(b)) <= 0.1 * max(abs(final(b)), 0.1)
     out.append(row("tetherball-planar", "no context: REPS is slower but reaches the same level",
                    ours, auc(r) < min(auc(u), auc(b)) and same_level))
-    task = envs.make("tetherball-planar", contextual=False)
+    task = registry.make("tetherball-planar", contextual=False)
     modes = {k: tetherball_mode_count(p, task) for k, p in pts.items() if k != "REPS"}
     active = {k: float(np.mean(p["metrics"]["active_options"][:, -1])) for k, p in pts.items()
               if k != "REPS"}
@@ -247,7 +247,7 @@ def seeds_above(point, threshold, metric="reward_eval", last=5):
 
 
 def check_viapoint():
-    from envs.viapoint import VIA_POINTS
+    from hireps_envs.viapoint import VIA_POINTS
 
     pts = by_label("viapoint_seq")
     seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
@@ -367,7 +367,7 @@ def check_tetherball_arm():
     h, r = pts["HiREPS"], pts["REPS"]
     wound = {k: seeds_above(p, 0.0) for k, p in pts.items()}
     m = h["metrics"]
-    dirs = winding_directions(envs.make("tetherball-arm"), m["option_mean"][:, -1],
+    dirs = winding_directions(registry.make("tetherball-arm"), m["option_mean"][:, -1],
                               m["option_active"][:, -1])
     both = float(np.mean([d == {-1, 1} for d in dirs]))
     ours = (f"after {m['reward'].shape[1]} iterations: HiREPS: wound in {wound['HiREPS']:.0%} of "

@@ -5,11 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import envs
-from envs.bandit import BimodalBandit, QuadraticBandit
-from envs.puddle import PuddleWorld
-from envs.reaching import VIA_POINTS, PlanarReaching, end_effector, joint_positions
-from envs.tetherball import PlanarTetherball, count_modes
+from hireps_jax import registry
+from hireps_envs.bandit import BimodalBandit, QuadraticBandit
+from hireps_envs.puddle import PuddleWorld
+from hireps_envs.reaching import VIA_POINTS, PlanarReaching, end_effector, joint_positions
+from hireps_envs.tetherball import PlanarTetherball, count_modes
 
 KEY = jax.random.PRNGKey(0)
 NO_CONTEXT = jnp.zeros(0)
@@ -23,31 +23,31 @@ def _reward(task, action, context=NO_CONTEXT, state=(), iteration=0):
 
 
 def test_registry_lists_and_makes_tasks():
-    tasks = envs.list_tasks()
+    tasks = registry.list_tasks()
     assert {"bimodal", "quadratic", "puddle", "tetherball-planar", "reaching"} <= set(tasks)
     assert all(isinstance(d, str) and d and "\n" not in d for d in tasks.values())
-    task = envs.make("tetherball-planar", contextual=False)
+    task = registry.make("tetherball-planar", contextual=False)
     assert isinstance(task, PlanarTetherball) and task.context_dim == 0
-    assert envs.make("quadratic", action_dim=3, context_dim=2).action_dim == 3
+    assert registry.make("quadratic", action_dim=3, context_dim=2).action_dim == 3
 
 
 def test_unknown_task_lists_registered_names():
-    with pytest.raises(envs.UnknownTaskError) as err:
-        envs.make("puddel")
+    with pytest.raises(registry.UnknownTaskError) as err:
+        registry.make("puddel")
     assert isinstance(err.value, KeyError)
     msg = str(err.value)
     assert "puddel" in msg and "puddle" in msg and "reaching" in msg
 
 
 def test_unknown_param_is_named_with_allowed_ones():
-    with pytest.raises(envs.TaskParamError) as err:
-        envs.make("reaching", block_after=30)
+    with pytest.raises(registry.TaskParamError) as err:
+        registry.make("reaching", block_after=30)
     assert isinstance(err.value, TypeError)
     msg = str(err.value)
     assert "block_after" in msg and "block_at" in msg
     # Derived dimensions are not parameters.
-    with pytest.raises(envs.TaskParamError):
-        envs.make("bimodal", action_dim=3)
+    with pytest.raises(registry.TaskParamError):
+        registry.make("bimodal", action_dim=3)
 
 
 # --- bandits ----------------------------------------------------------------------
@@ -205,7 +205,7 @@ def test_reaching_blocking_starts_at_block_at():
     ],
 )
 def test_tasks_jit_and_vmap(name, params):
-    task = envs.make(name, **params)
+    task = registry.make(name, **params)
     assert len(task.action_low) == len(task.action_high) == task.action_dim
     assert len(task.context_low) == len(task.context_high) == task.context_dim
     state = task.init(jax.random.PRNGKey(3))

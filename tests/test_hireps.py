@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import envs
+from hireps_jax import registry
 from hireps_jax import dual, hireps
 from hireps_jax import features as F
 from hireps_jax.experiment import runner
@@ -15,7 +15,7 @@ from hireps_jax.policies import PolicyParams
 
 jit0 = functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
 
-QUADRATIC = envs.make("quadratic", action_dim=1)  # r(a) = -(a - a*)², a* fixed by the task seed
+QUADRATIC = registry.make("quadratic", action_dim=1)  # r(a) = -(a - a*)², a* fixed by the task seed
 A_STAR = float(QUADRATIC.optimum(jnp.zeros(0))[0])
 REPS = hireps.reps(1, samples_per_iteration=10, init_mean=(-1.0,))  # start ≈ 1 away from a*
 SEEDS = np.arange(5)
@@ -82,7 +82,7 @@ def test_pruning_keeps_the_floor_of_min_options():
     learner = hireps.HiREPS(2, n_options=6, min_options=2, prune_threshold=0.3,
                             samples_per_iteration=12, solver="optax")
     hp = hp_of(learner, init_mean_std=1.5)
-    task = envs.make("bimodal")
+    task = registry.make("bimodal")
     state = learner.init(jax.random.PRNGKey(0), hp)
     _, (active, options, info) = jit0(learn, static_argnums=(0, 1, 5))(
         learner, task, hp, state, jax.random.PRNGKey(1), 6)
@@ -156,7 +156,7 @@ def test_hard_assignment_weights_only_the_generating_option():
     state = learner.init(jax.random.PRNGKey(2), hp)
     # option 2 is (practically) never drawn: π(2) = e^-30 / (2 + e^-30)
     state = state._replace(policy=state.policy._replace(gating=jnp.array([[0.0], [0.0], [-30.0]])))
-    task = envs.make("bimodal")
+    task = registry.make("bimodal")
     contexts = jnp.zeros((12, 0))
     actions, options = learner.ask(jax.random.PRNGKey(3), state, contexts, hp)
     rewards = jax.vmap(task.reward, (None, None, 0, 0, None))(jax.random.PRNGKey(4), (), contexts, actions, 0)

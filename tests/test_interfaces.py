@@ -18,7 +18,7 @@ from brax.envs.wrappers import training as brax_training
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-import envs
+from hireps_jax import registry
 from hireps_jax.interfaces import gym_env
 from hireps_jax.interfaces.brax_env import BraxStepTaskEnv
 from hireps_jax.interfaces.gym_env import PhysicsError, StepTaskEnv, StepTaskVectorEnv
@@ -232,7 +232,7 @@ _EXPECTED = ("pendulum", "ball-beam", "hockey")
 
 @pytest.mark.parametrize("name", sorted(set(_EXPECTED) | set(gym_env.step_task_names())))
 def test_registered_step_tasks_pass_check_env(name):
-    if name not in envs.list_tasks():
+    if name not in registry.list_tasks():
         pytest.skip(f"step task {name!r} is not in the envs registry yet")
     env_id = gym_env.gym_id(name)
     assert env_id in gym_env.register_gymnasium_envs()

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hireps_envs import ASSETS
 from hireps_jax.physics import (
     PhysicsModelError,
     PhysicsTimeoutError,
@@ -15,7 +16,7 @@ from hireps_jax.physics import (
 
 
 def _pair(name, actuators=()):
-    model = load_model(name, actuators=actuators)
+    model = load_model(ASSETS / name, actuators=actuators)
     return Simulator(model, "mujoco", source=name), Simulator(model, "mjx", source=name)
 
 
@@ -58,7 +59,7 @@ def test_native_batch_equals_single_calls_and_shares_unbatched_ctrl():
 
 
 def test_watchdog_raises_instead_of_hanging():
-    model = load_model("pendulum.xml", actuators=("torque",))
+    model = load_model(ASSETS / "pendulum.xml", actuators=("torque",))
     sim = Simulator(model, "mujoco", source="pendulum.xml", timeout_s=1e-3)
     s0 = sim.initial_state(jnp.zeros((8, 1)))
     with pytest.raises(PhysicsTimeoutError, match="exceeded the time limit"):
@@ -71,7 +72,7 @@ def test_watchdog_raises_instead_of_hanging():
 
 def test_bad_models_raise_physics_model_error(tmp_path):
     with pytest.raises(PhysicsModelError, match=r"pendulum\.xml.*missing actuator.*'elbow'"):
-        load_model("pendulum.xml", actuators=("torque", "elbow"))
+        load_model(ASSETS / "pendulum.xml", actuators=("torque", "elbow"))
     bad = tmp_path / "box_cylinder.xml"
     bad.write_text(
         """<mujoco><worldbody>

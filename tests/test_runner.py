@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.bandit import QuadraticBandit
+from hireps_envs.bandit import QuadraticBandit
 from hireps_jax import hireps
 from hireps_jax.experiment import runner
 

@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import envs
-from envs.ball_beam import BallBeam
-from envs.hockey import HOME, Hockey, HockeyEnv
-from envs.pendulum import Pendulum
+from hireps_jax import registry
+from hireps_envs.ball_beam import BallBeam
+from hireps_envs.hockey import HOME, Hockey, HockeyEnv
+from hireps_envs.pendulum import Pendulum
 from hireps_jax.physics import SimState
 
 
@@ -194,7 +194,7 @@ def test_hockey_launch_mapping():
     [("pendulum", {}), ("ball-beam", {}), ("hockey", {"physics": "mujoco"}), ("pendulum", {"physics": "mujoco"})],
 )
 def test_reset_step_shapes_under_jit_vmap_and_clip(name, params):
-    task = envs.make(name, **params)
+    task = registry.make(name, **params)
     lo, hi = np.asarray(task.action_low), np.asarray(task.action_high)
     assert lo.shape == hi.shape == (task.action_dim,) and np.all(lo < hi)
     keys = jax.random.split(jax.random.PRNGKey(1), 3)

@@ -202,9 +202,9 @@ def test_mismatched_stages_fail_with_the_field_named():
 
 
 def test_episodic_view_is_the_open_loop_sequence():
-    import envs
+    from hireps_jax import registry
 
-    view = envs.make("sequence-as-episode", task="viapoint-seq")
+    view = registry.make("sequence-as-episode", task="viapoint-seq")
     inner = view.inner
     assert (view.context_dim, view.action_dim) == (2, 12)
     ts = view.init(jax.random.PRNGKey(0))

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-import envs
-from envs.tetherball_arm import (
+from hireps_jax import registry
+from hireps_envs.tetherball_arm import (
     BALL_RADIUS,
     N_ROPE,
     POLE_RADIUS,
@@ -39,7 +39,7 @@ def mirror(a):
 
 @pytest.fixture(scope="module")
 def task():
-    return envs.make("tetherball-arm")
+    return registry.make("tetherball-arm")
 
 
 @pytest.fixture(scope="module")

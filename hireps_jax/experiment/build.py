@@ -3,8 +3,7 @@ infinite horizon) and its hyperparameters."""
 
 from __future__ import annotations
 
-import envs
-from hireps_jax import features
+from hireps_jax import features, registry
 from hireps_jax.experiment.config import ExperimentConfig
 from hireps_jax.experiment.runner import Experiment
 from hireps_jax.experiment.step_runner import InfiniteExperiment, SequencingExperiment
@@ -87,7 +86,7 @@ _RUNNERS = {
 
 
 def experiment(cfg: ExperimentConfig):
-    task = envs.make(cfg.task.name, **cfg.task.params)
+    task = registry.make(cfg.task.name, **cfg.task.params)
     run = _RUNNERS[cfg.setting]
     return run(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts)
 

@@ -175,13 +175,13 @@ def _format(err: pydantic.ValidationError, source: str) -> str:
 
 
 def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
-    import envs
+    from hireps_jax import registry
 
     try:
-        task = envs.make(cfg.task.name, **cfg.task.params)
-    except envs.UnknownTaskError as err:
+        task = registry.make(cfg.task.name, **cfg.task.params)
+    except registry.UnknownTaskError as err:
         raise ConfigError(f"{source}: task.name: {err.args[0]}") from None
-    except envs.TaskParamError as err:
+    except registry.TaskParamError as err:
         raise ConfigError(f"{source}: task: {err}") from None
     a = cfg.algorithm
     problems = []

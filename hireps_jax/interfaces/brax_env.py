@@ -1,6 +1,6 @@
 """Any `StepTask` as a Brax environment (`brax.envs.base.Env`); one step is one decision.
 
-    env = BraxStepTaskEnv(envs.make("pendulum"))
+    env = BraxStepTaskEnv(registry.make("pendulum"))
     env = brax.envs.wrappers.training.wrap(env, episode_length=env.task.n_stages)
     brax.training.agents.ppo.train(environment=BraxStepTaskEnv(task), episode_length=..., ...)
 

@@ -1,8 +1,13 @@
 """Any `StepTask` as a Gymnasium environment; one gymnasium step is one decision.
 
-    import hireps_jax.interfaces.gym_env            # registers "hireps/<Name>-v0"
-    env = gymnasium.make("hireps/Pendulum-v0")      # StepTaskEnv of envs.make("pendulum")
-    vec = gymnasium.make_vec("hireps/Pendulum-v0", num_envs=64)  # StepTaskVectorEnv
+    env = gymnasium.make("hireps_jax.gym:hireps/Pendulum-v0")  # no prior import needed
+    vec = gymnasium.make_vec("hireps/Pendulum-v0", num_envs=64)  # once registered
+
+`hireps_jax.gym` (imported by Gymnasium for the "module:id" form above, or by
+importing this module) registers "hireps/<Name>-v0" for every registered step
+task; the env is `StepTaskEnv(registry.make("pendulum"))`. Gymnasium >= 1.0 has
+no plugin entry points, so the "module:" prefix is how an id is found without
+an import.
 
 Seeding: `reset(seed=s)` draws the task state (`task.init`) and a key chain from
 `jax.random.PRNGKey(s)`; every later unseeded reset and every step takes the
@@ -41,6 +46,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from hireps_jax import registry
 from hireps_jax.step_task import StepTask
 
 ID_PREFIX = "hireps/"
@@ -344,37 +350,31 @@ def gym_id(task_name: str) -> str:
 
 
 def make_env(task: str, max_steps: int | None = None, **task_params) -> StepTaskEnv:
-    """`StepTaskEnv(envs.make(task, **task_params), max_steps)` (the Gymnasium entry point)."""
-    import envs
-
-    return StepTaskEnv(envs.make(task, **task_params), max_steps=max_steps)
+    """`StepTaskEnv(registry.make(task, **task_params), max_steps)` (the Gymnasium entry point)."""
+    return StepTaskEnv(registry.make(task, **task_params), max_steps=max_steps)
 
 
 def make_vector_env(
     task: str, num_envs: int = 1, max_steps: int | None = None, **task_params
 ) -> StepTaskVectorEnv:
-    """`StepTaskVectorEnv` of `envs.make(task, **task_params)` (the vector entry point)."""
-    import envs
-
-    return StepTaskVectorEnv(envs.make(task, **task_params), num_envs, max_steps=max_steps)
+    """`StepTaskVectorEnv` of `registry.make(task, **task_params)` (the vector entry point)."""
+    return StepTaskVectorEnv(registry.make(task, **task_params), num_envs, max_steps=max_steps)
 
 
 def step_task_names() -> list[str]:
-    """Names in the `envs` registry whose factory is a `StepTask` class.
+    """Names in the task registry whose factory is a `StepTask` class.
 
     A factory that is not a class is built with its defaults to find out (one
     that cannot be built without parameters is left out).
     """
-    import envs
-
     names = []
-    for name in envs.list_tasks():
-        factory = envs._lookup(name)[0]
+    for name in registry.list_tasks():
+        factory = registry.factory(name)
         if isinstance(factory, type):
             is_step = issubclass(factory, StepTask)
         else:
             try:
-                is_step = isinstance(envs.make(name), StepTask)
+                is_step = isinstance(registry.make(name), StepTask)
             except Exception:  # needs parameters or cannot be built: not registered
                 is_step = False
         if is_step:
@@ -383,7 +383,7 @@ def step_task_names() -> list[str]:
 
 
 def register_gymnasium_envs() -> list[str]:
-    """Register "hireps/<Name>-v0" for every step task in `envs`; returns the ids.
+    """Register "hireps/<Name>-v0" for every registered step task; returns the ids.
 
     Idempotent: ids already in Gymnasium's registry are left as they are.
     """

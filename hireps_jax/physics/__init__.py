@@ -2,8 +2,8 @@
 
     from hireps_jax.physics import load_model, Simulator, SimState
 
-    model = load_model("pendulum.xml", actuators=("torque",))  # envs/assets/, MJX-checked
-    sim   = Simulator(model, physics="auto", source="pendulum.xml")   # build once, cache it
+    model = load_model(path, actuators=("torque",))           # MJX-checked
+    sim   = Simulator(model, physics="auto", source=str(path))   # build once, cache it
     s0    = sim.initial_state(qpos, qvel)       # SimState(qpos, qvel, time): plain arrays
     s1, traj = sim.run(s0, ctrl, n_steps, record_every=k)
 
@@ -41,10 +41,9 @@ from hireps_jax.physics.backend import (
     Simulator,
     resolve_backend,
 )
-from hireps_jax.physics.mjcf import ASSETS, PhysicsModelError, load_model, validate_mjx
+from hireps_jax.physics.mjcf import PhysicsModelError, load_model, validate_mjx
 
 __all__ = [
-    "ASSETS",
     "BACKENDS",
     "PhysicsModelError",
     "PhysicsTimeoutError",

@@ -8,18 +8,9 @@ from pathlib import Path
 
 import mujoco
 
-ASSETS = Path(__file__).resolve().parents[2] / "envs" / "assets"
-
 
 class PhysicsModelError(ValueError):
     """An MJCF model that cannot be loaded or run by the requested backends."""
-
-
-def _resolve(path: str | os.PathLike) -> Path:
-    p = Path(path)
-    if not p.is_absolute() and not p.exists():
-        p = ASSETS / p
-    return p
 
 
 def validate_mjx(model: mujoco.MjModel, source: str = "<model>"):
@@ -43,14 +34,14 @@ def load_model(
     edit: Callable[[mujoco.MjModel], None] | None = None,
     check_mjx: bool = True,
 ) -> mujoco.MjModel:
-    """Load an MJCF file (absolute, relative to the cwd, or a name in envs/assets/).
+    """Load an MJCF file (absolute or relative to the cwd).
 
     `actuators` are names the task drives; a missing one is an error, as is an
     unreadable file or (with `check_mjx`) a model `mjx.put_model` rejects.
     `edit(model)` may change numeric fields (masses, timestep, solver options)
     before the check, so a task's parameters override the file's values.
     """
-    p = _resolve(path)
+    p = Path(path)
     source = str(p)
     if not p.is_file():
         raise PhysicsModelError(f"{source}: no such MJCF file")
