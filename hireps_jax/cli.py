@@ -6,68 +6,120 @@ from hireps_jax import _xla
 
 _xla.configure()
 
+import os  # noqa: E402
+import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Annotated, Optional  # noqa: E402
 
 import typer  # noqa: E402
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__,
+                  pretty_exceptions_enable=False)
+
+SEEDS = typer.Option(min=1, help="number of seeds 0..N-1 (default: the config's)")
+OUT = typer.Option(help="run folder (default runs/<name>)")
+OVERWRITE = typer.Option(help="replace the results in the run folder if they belong to another run")
+BLOCK = typer.Option(min=1, help="(point, seed) pairs per compiled batch (default: 1 on a CPU, "
+                                  "256 on a GPU); part of what a result depends on")
+DEBUG = typer.Option(help="show the traceback of an error")
 
 
-def _fail(err: Exception) -> None:
-    typer.secho(f"error: {err}", fg="red", err=True)
-    raise typer.Exit(2)
+def _fail(message: str, code: int = 2) -> None:
+    typer.secho(f"error: {message}", fg="red", err=True)
+    raise typer.Exit(code)
 
 
-def _parse_sets(sets: list[str]) -> dict[str, list]:
+def _parse_sets(sets: list[str], single: bool = False) -> dict:
+    """--set KEY=V1,V2,... as {key: [values]}, or {key: value} with `single`."""
     from hireps_jax.experiment.config import ConfigError, parse_value
 
-    sweep = {}
+    parsed = {}
     for item in sets:
         key, sep, values = item.partition("=")
-        if not sep or not key or not values:
-            raise ConfigError(f"--set {item!r}: expected KEY=V1,V2,... e.g. hyperparameters.kappa=0.8,0.9")
-        sweep[key.strip()] = [parse_value(v.strip()) for v in values.split(",")]
-    return sweep
+        if not sep or not key.strip() or not values.strip():
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. hyperparameters.kappa=0.8")
+        if single:
+            parsed[key.strip()] = parse_value(values.strip())
+        else:
+            parsed[key.strip()] = [parse_value(v.strip()) for v in values.split(",")]
+    return parsed
 
 
-def _execute(config_path: Path, sweep: dict, seeds: Optional[int], out: Optional[Path], progress: bool):
+def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[int],
+             out: Optional[Path], progress: bool, overwrite: bool, block: Optional[int],
+             debug: bool):
+    """Plan, run and plot; every expected failure is one line on stderr (exit 2),
+    Ctrl-C keeps the finished chunks (exit 130)."""
     import tomllib
 
-    from hireps_jax.experiment import config, plots, sweep as sweeps
-    from hireps_jax.experiment.runner import PhysicsError, SolverError
+    from hireps_jax.experiment import config, plots, store, sweep as sweeps
+    from hireps_jax.experiment.runner import PhysicsError, ResourceError, SolverError, TaskError
 
+    expected = (config.ConfigError, SolverError, PhysicsError, TaskError, ResourceError,
+                store.RunFolderError, ValueError)
     try:
-        cfg = config.load(config_path)
+        cfg = config.load(config_path, overrides)
+        for warning in config.warnings(cfg):
+            typer.secho(f"warning: {warning}", fg="yellow", err=True)
         groups = sweeps.plan(cfg, sweep, source=str(config_path))
         out = out or Path("runs") / cfg.name
-        base = {**tomllib.loads(config_path.read_text()), "sweep": sweep} if sweep else None
-        base = base or tomllib.loads(config_path.read_text())
-        _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base)
+        base = tomllib.loads(config.read_text(config_path))
+        for key, value in overrides.items():
+            config.set_dotted(base, key, value)
+        if sweep:
+            base["sweep"] = sweep
+        _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base,
+                                   overwrite=overwrite, block=block,
+                                   say=lambda m: typer.echo(m, err=True))
         png = plots.plot_runs([out])
-    except (config.ConfigError, SolverError, PhysicsError, ValueError) as err:
-        _fail(err)
-    typer.echo(f"wrote {out} ({record['wall_time_s']:.1f} s); plot: {png}")
+    except sweeps.Interrupted as stop:
+        typer.secho(stop.message, fg="yellow", err=True)
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(130)  # do not wait for the computation still running in the background
+    except expected as err:
+        if debug:
+            raise
+        _fail(str(err))
+    typer.echo(f"wrote {out} ({record['invocations'][-1]['wall_time_s']:.1f} s, "
+               f"{record['wall_time_s']:.1f} s in all); plot: {png}")
 
 
 @app.command()
 def run(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG", help="TOML experiment config")],
-    seeds: Annotated[Optional[int], typer.Option(help="number of seeds (default: the config's)")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="run folder (default runs/<name>)")] = None,
-    progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+    set_: Annotated[Optional[list[str]], typer.Option(
+        "--set", help="KEY=VALUE override of the config (repeatable), e.g. hyperparameters.epsilon=0.5")] = None,
+    iterations: Annotated[Optional[int], typer.Option(min=1, help="iterations (default: the config's)")] = None,
+    seeds: Annotated[Optional[int], SEEDS] = None,
+    out: Annotated[Optional[Path], OUT] = None,
+    overwrite: Annotated[bool, OVERWRITE] = False,
+    block: Annotated[Optional[int], BLOCK] = None,
+    progress: Annotated[bool, typer.Option(help="show progress")] = True,
+    debug: Annotated[bool, DEBUG] = False,
 ):
-    """Run an experiment (all its variants), every seed in one compiled program."""
-    _execute(config_path, {}, seeds, out, progress)
+    """Run an experiment (all its variants), every seed of a group in one compiled program."""
+    from hireps_jax.experiment.config import ConfigError
+
+    try:
+        overrides = _parse_sets(set_ or [], single=True)
+    except ConfigError as err:
+        _fail(str(err))
+    if iterations is not None:
+        overrides["iterations"] = iterations
+    _execute(config_path, {}, overrides, seeds, out, progress, overwrite, block, debug)
 
 
 @app.command()
 def sweep(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG")],
     set_: Annotated[list[str], typer.Option("--set", help="KEY=V1,V2,... (repeatable)")],
-    seeds: Annotated[Optional[int], typer.Option()] = None,
-    out: Annotated[Optional[Path], typer.Option()] = None,
-    progress: Annotated[bool, typer.Option()] = True,
+    seeds: Annotated[Optional[int], SEEDS] = None,
+    out: Annotated[Optional[Path], OUT] = None,
+    overwrite: Annotated[bool, OVERWRITE] = False,
+    block: Annotated[Optional[int], BLOCK] = None,
+    progress: Annotated[bool, typer.Option(help="show progress")] = True,
+    debug: Annotated[bool, DEBUG] = False,
 ):
     """Run a grid: numeric hyperparameters are batched, other keys compile once per value."""
     from hireps_jax.experiment.config import ConfigError
@@ -75,22 +127,24 @@ def sweep(
     try:
         grid = _parse_sets(set_)
     except ConfigError as err:
-        _fail(err)
-    _execute(config_path, grid, seeds, out, progress)
+        _fail(str(err))
+    _execute(config_path, grid, {}, seeds, out, progress, overwrite, block, debug)
 
 
 @app.command()
 def plot(
     run_dirs: Annotated[list[Path], typer.Argument(metavar="RUN_DIR...")],
-    out: Annotated[Optional[Path], typer.Option(help="output PNG")] = None,
+    out: Annotated[Optional[Path], typer.Option(
+        help="output PNG (default: RUN_DIR/learning_curves.png for one folder, "
+             "a new file A+B.png beside the first for several)")] = None,
 ):
     """Plot learning curves (mean ± std over seeds) of one or more run folders."""
-    from hireps_jax.experiment import plots
+    from hireps_jax.experiment import plots, store
 
     try:
         typer.echo(str(plots.plot_runs(run_dirs, out)))
-    except FileNotFoundError as err:
-        _fail(err)
+    except (FileNotFoundError, store.RunFolderError, ValueError) as err:
+        _fail(str(err))
 
 
 @app.command()

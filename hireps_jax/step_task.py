@@ -79,6 +79,3 @@ class StepTask(TaskBase):
     def physics_ok(self, env: EnvState) -> jax.Array:
         leaves = jax.tree.leaves(env)
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
-
-    def clip(self, action: jax.Array) -> jax.Array:
-        return jnp.clip(action, jnp.asarray(self.action_low), jnp.asarray(self.action_high))

@@ -42,6 +42,10 @@ class TaskBase:
         del key
         return ()
 
+    def clip(self, action: jax.Array) -> jax.Array:
+        """The action the task executes: `action` clipped to the box."""
+        return jnp.clip(action, jnp.asarray(self.action_low), jnp.asarray(self.action_high))
+
 
 @dataclasses.dataclass(frozen=True)
 class EpisodicTask(TaskBase):
@@ -50,8 +54,9 @@ class EpisodicTask(TaskBase):
     Attributes:
       context_dim: size of s (0 for tasks without context).
       action_dim: size of a.
-      action_low / action_high: the admissible box for a, used for initial
-        policies and for counting modes; a tuple of floats of length action_dim.
+      action_low / action_high: the admissible box for a (the runner clips
+        sampled actions to it before `reward`; initial policies and mode counts
+        use it too); a tuple of floats of length action_dim.
     """
 
     context_dim: int = 0

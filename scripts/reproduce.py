@@ -15,7 +15,6 @@ metrics. Usage:
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -398,6 +397,21 @@ CHECKS = {
 }
 
 
+# What each thesis figure shows, as plots.plot_runs keywords; default: the mean
+# policy's reward against iterations, mean ± std over seeds.
+REWARD = ["reward_eval"]
+FIGURES = {
+    "bimodal": {"metrics": ["reward_eval", "reward"]},  # Fig 2.2 is a sketch; the claim uses both
+    "tetherball_planar": {"metrics": REWARD + ["active_options"]},  # Fig 2.5a, c
+    "tetherball_planar_nocontext": {"metrics": REWARD + ["active_options"]},  # Fig 2.5b, c
+    "hockey": {"metrics": REWARD + ["final_reward"], "x": "episode"},  # Fig 2.14: vs episodes
+    "ball_beam": {"metrics": REWARD + ["reward_eval_end"], "x": "episode"},  # Fig 2.19b
+    **{n: {"metrics": REWARD + ["reward_eval_end"]}  # Figs 2.16-2.18 (the claims' upright test)
+       for n in ("pendulum_options", "pendulum_hold", "pendulum_kmeans", "pendulum_flat")},
+}
+FIGURES.update({n: {"metrics": REWARD} for n in EXPERIMENTS if n not in FIGURES})
+
+
 def _read(path: Path) -> str:
     return path.read_text() if path.exists() else ""
 
@@ -410,12 +424,8 @@ def write_report():
             continue
         rows.extend(check())
         for n in names:
-            png = RESULTS / n / "learning_curves.png"
-            if png.exists():
-                dst = DOCS / "figures" / f"{n}.png"
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(png, dst)
-                figures.append(n)
+            plots.plot_runs([RESULTS / n], DOCS / "figures" / f"{n}.png", **FIGURES.get(n, {}))
+            figures.append(n)
             records[n] = store.load_run_record(RESULTS / n)
     env = next(iter(records.values()), {})
     lines = [

@@ -25,13 +25,15 @@ class ConfigError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: no coercion (`seeds = true` or `epsilon = "1"` are errors; ints pass as floats)
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class TaskConfig(BaseModel):
-    """`name` picks a registered task; every other key is a task parameter."""
+    """`name` picks a registered task; every other key is a task parameter
+    (checked against the task's fields by the registry)."""
 
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="allow", strict=True)
     name: str
 
     @property
@@ -107,16 +109,47 @@ class ExperimentConfig(_Strict):
         return repr(d)
 
 
-def load(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
-    """Read and validate a TOML config; `overrides` are dotted keys → values."""
+def read_text(path: str | Path) -> str:
+    """The text of a config file, or a ConfigError saying why it cannot be read."""
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"{path}: no such config file")
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder; give a TOML config file, e.g. configs/puddle.toml")
     try:
-        raw = tomllib.loads(path.read_text())
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: not UTF-8 text (byte {err.start}: {err.object[err.start:err.start + 1]!r}); "
+            "save the config as UTF-8"
+        ) from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror or err}") from None
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read and validate a TOML config; `overrides` are dotted keys → values."""
+    try:
+        raw = tomllib.loads(read_text(path))
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: malformed TOML: {err}") from None
     return validate(raw, overrides, source=str(path))
+
+
+def warnings(cfg: ExperimentConfig) -> list[str]:
+    """Settings that are valid but probably not what was meant."""
+    out = []
+    for label, vcfg in variants(cfg).items():
+        kappa = vcfg.hyperparameters.kappa
+        if vcfg.algorithm.entropy == "relative" and vcfg.algorithm.name == "hireps" and 1 < kappa < math.inf:
+            where = f" (variant {label!r})" if cfg.variants else ""
+            out.append(
+                f"hyperparameters.kappa = {kappa:g}{where} with algorithm.entropy = \"relative\": "
+                "κ̃ = κ E[H(p(o|s,a))] (eq. 2.10) then lets the responsibility entropy grow past its "
+                "current value, so the bound binds only if an update would raise it and never "
+                "separates the options; use κ < 1 (e.g. 0.9), or kappa = inf to switch it off"
+            )
+    return out
 
 
 def validate(raw: dict, overrides: dict[str, Any] | None = None, source="config") -> ExperimentConfig:

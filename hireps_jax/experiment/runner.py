@@ -1,13 +1,15 @@
-"""The batched runner: one jit around scan-over-iterations, vmap over seeds and
-over sweep points of the traced hyperparameters, run in chunks.
+"""The batched runner: one jit around scan-over-iterations, vmap over a block of
+(sweep point, seed) pairs, run in chunks.
 
 Randomness of iteration t of a seed comes from fold_in(PRNGKey(seed), t), so a
 seed's learning curve is bit-identical whatever the chunk size and after an
-interrupt-and-resume, and does not depend on which other seeds or sweep points
-run beside it: up to floating-point rounding, since XLA may pick other kernels
-for another batch shape (bit-identical at `--xla_backend_optimization_level=0`;
-ulp-level differences at the default level, which can grow to ~1e-7 over
-iterations). All sweep points share the seeds' random streams (common random
+interrupt-and-resume. The P × S pairs of a run are cut into blocks of a fixed
+width W (`default_block()`: 1 on a CPU, 256 on an accelerator; padded with
+copies of the last pair) and every block runs the same compiled program, so a
+pair's numbers are bit-identical whichever other seeds or sweep points run
+beside it, in any order, and however many devices share the blocks; only
+another W (or another device kind or package version) may change them by
+rounding. All sweep points share the seeds' random streams (common random
 numbers).
 
 Shapes: seeds (S,), hp a dict of (P,) arrays; every metric comes back as
@@ -16,8 +18,11 @@ Shapes: seeds (S,), hp a dict of (P,) arrays; every metric comes back as
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import sys
+import time
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -67,26 +72,35 @@ class Experiment:
         return init_carry(self.task, self.learner, seed, hp)
 
     def iteration(self, carry: Carry, hp, t) -> tuple[Carry, dict]:
-        """One learning iteration: contexts, (o, a) from the policy, rollouts, update,
-        and the exploration-free policy's return on fresh contexts."""
+        """One learning iteration: contexts, (o, a) from the policy, rollouts with the
+        actions clipped to the task's box, update, and the exploration-free policy's
+        return on fresh contexts. `clipped`: the fraction of clipped action entries."""
         task, n = self.task, self.samples_per_iteration
         k_ctx, k_ask, k_rew, k_ectx, k_erew = jax.random.split(jax.random.fold_in(carry.key, t), 5)
         contexts = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ctx, n), carry.task)
         actions, aux = self.learner.ask(k_ask, carry.learner, contexts, hp)
-        rewards = self._rewards(k_rew, carry.task, contexts, actions, t)
+        executed = jax.vmap(task.clip)(actions)  # the learner keeps the sampled actions
+        rewards = self._rewards(k_rew, carry.task, contexts, executed, t)
         state, info = self.learner.tell(carry.learner, contexts, actions, aux, rewards, hp)
         m = self.eval_contexts
         e_ctx = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ectx, m), carry.task)
-        e_rew = self._rewards(k_erew, carry.task, e_ctx, self.learner.mean_action(state, e_ctx), t)
-        metrics = {"reward": jnp.mean(rewards), "reward_eval": jnp.mean(e_rew), **info}
+        e_act = jax.vmap(task.clip)(self.learner.mean_action(state, e_ctx))
+        e_rew = self._rewards(k_erew, carry.task, e_ctx, e_act, t)
+        metrics = {
+            "reward": jnp.mean(rewards),
+            "reward_eval": jnp.mean(e_rew),
+            "clipped": jnp.mean(executed != actions),
+            "bad_reward": first_nonfinite(rewards),
+            **info,
+        }
         return carry._replace(learner=state), metrics
 
     def _rewards(self, key, task_state, contexts, actions, t):
         keys = jax.random.split(key, contexts.shape[0])
         return jax.vmap(self.task.reward, (0, None, 0, 0, None))(keys, task_state, contexts, actions, t)
 
-    def chunk(self, carry: Carry, hp, start, length: int):
-        return scan_iterations(self, carry, hp, start, length)
+    def chunk(self, carry: Carry, hp, start, end, length: int):
+        return scan_iterations(self, carry, hp, start, end, length)
 
 
 def init_carry(task, learner, seed, hp) -> Carry:
@@ -96,60 +110,106 @@ def init_carry(task, learner, seed, hp) -> Carry:
     return Carry(learner.init(k_learner, hp), task.init(k_task), key)
 
 
-def scan_iterations(experiment, carry: Carry, hp, start, length: int):
-    """`length` iterations of `experiment.iteration` from iteration `start`, as one lax.scan."""
+def scan_iterations(experiment, carry: Carry, hp, start, end, length: int):
+    """Iterations start, start + 1, ... of `experiment.iteration` as one lax.scan of
+    `length` steps; steps at or past `end` leave the carry as it is (their metrics
+    are zeros, dropped by the runner), so one executable serves every chunk."""
     ts = start + jnp.arange(length, dtype=jnp.int32)
-    return jax.lax.scan(lambda c, t: experiment.iteration(c, hp, t), carry, ts)
+
+    def body(c, t):
+        shapes = jax.eval_shape(lambda: experiment.iteration(c, hp, t)[1])
+        skip = lambda: (c, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))  # noqa: E731
+        return jax.lax.cond(t < end, lambda: experiment.iteration(c, hp, t), skip)
+
+    return jax.lax.scan(body, carry, ts)
+
+
+def default_block(platform: str | None = None) -> int:
+    """(Sweep point, seed) pairs per compiled batch: 1 on a CPU (vmapping seeds
+    does not pay there: every seed's dual solve would run as long as the slowest
+    one's), 256 on an accelerator."""
+    platform = platform or jax.default_backend()
+    return 1 if platform == "cpu" else 256
 
 
 @dataclasses.dataclass
 class BatchedRun:
-    """Compiled init/chunk functions of an experiment over (sweep points, seeds)."""
+    """Compiled init/chunk functions of an experiment over one block of `block`
+    (sweep point, seed) pairs: `init(seeds (W,), hp {k: (W,)})`,
+    `chunk(carry, hp, start, length)`. Every block of a run, on any local device,
+    runs the same executable, so a pair's numbers never depend on its neighbours."""
 
     experiment: Experiment
+    block: int
+    hp_keys: tuple[str, ...]
 
     def __post_init__(self):
         exp = self.experiment
-        over_seeds = jax.vmap(exp.init, in_axes=(0, None))
-        self._init = jax.jit(jax.vmap(over_seeds, in_axes=(None, 0)))
-        chunk_seeds = jax.vmap(exp.chunk, in_axes=(0, None, None, None))
+        self._init = jax.jit(jax.vmap(exp.init))
         self._chunk = jax.jit(
-            jax.vmap(chunk_seeds, in_axes=(0, 0, None, None)), static_argnums=3
+            jax.vmap(exp.chunk, in_axes=(0, 0, None, None, None)), static_argnums=4
         )
+        self._executables: dict = {}
 
-    def init(self, seeds, hp) -> Carry:
-        seeds = jnp.asarray(seeds, jnp.int32)
-        sharding = _seed_sharding(len(seeds))
-        if sharding is not None:  # split the seeds over the local devices
-            seeds = jax.device_put(seeds, sharding)
-        return self._init(seeds, _as_arrays(hp))
+    def _specs(self, device):
+        sharding = jax.sharding.SingleDeviceSharding(device)
+        seeds = jax.ShapeDtypeStruct((self.block,), jnp.int32, sharding=sharding)
+        hp = {k: jax.ShapeDtypeStruct((self.block,), jnp.float32, sharding=sharding)
+              for k in self.hp_keys}
+        carry = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding),
+            jax.eval_shape(self._init, seeds, hp),
+        )
+        return seeds, hp, carry
 
-    def chunk(self, carry, hp, start: int, length: int):
-        return self._chunk(carry, _as_arrays(hp), jnp.int32(start), length)
+    def carry_bytes(self) -> int:
+        """Bytes of the carry of one block (before compiling anything)."""
+        _, _, carry = self._specs(jax.local_devices()[0])
+        return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(carry))
+
+    def executable(self, what: str, device, length: int = 0):
+        """The compiled `init` or `chunk` (of `length` iterations) for `device`."""
+        key = (what, device, length)
+        if key not in self._executables:
+            seeds, hp, carry = self._specs(device)
+            if what == "init":
+                lowered = self._init.lower(seeds, hp)
+            else:
+                start = jax.ShapeDtypeStruct((), jnp.int32, sharding=seeds.sharding)
+                lowered = self._chunk.lower(carry, hp, start, start, length)
+            self._executables[key] = lowered.compile()
+        return self._executables[key]
+
+    def working_bytes(self, length: int) -> int:
+        """XLA's estimate of the memory one chunk call of one block needs."""
+        exe = self.executable("chunk", jax.local_devices()[0], length)
+        mem = exe.memory_analysis()
+        if mem is None:
+            return 0
+        return int(mem.temp_size_in_bytes + mem.output_size_in_bytes + mem.argument_size_in_bytes)
+
+    def init(self, seeds, hp, device) -> Carry:
+        return self.executable("init", device)(*_on(device, (seeds, hp)))
+
+    def chunk(self, carry, hp, start: int, end: int, length: int, device):
+        """Iterations start .. end - 1 (end - start <= length) of one block."""
+        exe = self.executable("chunk", device, length)
+        return exe(carry, *_on(device, (hp, jnp.int32(start), jnp.int32(end))))
+
+
+def _on(device, tree):
+    return jax.device_put(tree, device)
 
 
 @functools.lru_cache(maxsize=32)
-def compiled(experiment: Experiment) -> BatchedRun:
-    """The compiled functions of an experiment, built once per (hashable) experiment."""
-    return BatchedRun(experiment)
-
-
-def _seed_sharding(n_seeds: int):
-    """Shard the seed axis over the local devices when they divide it (e.g. the two
-    host devices of `--xla_force_host_platform_device_count=2` on a 2-core CPU)."""
-    devices = jax.local_devices()
-    if len(devices) < 2 or n_seeds % len(devices):
-        return None
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("seeds",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seeds"))
-
-
-def _as_arrays(hp):
-    return {k: jnp.asarray(v, jnp.float32) for k, v in hp.items()}
+def compiled(experiment: Experiment, block: int, hp_keys: tuple[str, ...]) -> BatchedRun:
+    """The compiled functions of an experiment, built once per (hashable) experiment,
+    block width and set of hyperparameter names."""
+    return BatchedRun(experiment, block, hp_keys)
 
 
 def _flag(metrics, key, shape):
-    """Per (sweep point, seed, iteration): any entry of metrics[key] bad."""
+    """Per (sweep point, seed, iteration): the entries of metrics[key], flattened."""
     x = np.asarray(metrics[key])
     return x.reshape(shape + (-1,))
 
@@ -158,9 +218,33 @@ class PhysicsError(RuntimeError):
     """A rollout produced non-finite simulator states."""
 
 
-def check_finite(metrics: dict, start: int, seeds, labels) -> None:
-    """Raise SolverError (or PhysicsError) naming sweep point, seed and iteration
-    (and the decision step) of the first failure."""
+class TaskError(RuntimeError):
+    """A task returned a non-finite reward."""
+
+
+class ResourceError(RuntimeError):
+    """A run would need more memory than the device has."""
+
+
+def first_nonfinite(rewards: jax.Array) -> jax.Array:
+    """(sample, decision step) of the first non-finite entry of rewards (N,) or
+    (N, K), or (-1, -1) when all are finite (the metric `bad_reward`)."""
+    bad = ~jnp.isfinite(rewards.reshape(rewards.shape[0], -1))
+    flat = jnp.argmax(bad.reshape(-1))
+    k = bad.shape[1]
+    where = jnp.stack([flat // k, jnp.where(rewards.ndim > 1, flat % k, -1)]).astype(jnp.int32)
+    return jnp.where(jnp.any(bad), where, jnp.full((2,), -1, jnp.int32))
+
+
+def _earliest(mask):
+    """(p, s, t) of the first True of a (P, S, T) mask, earliest iteration first."""
+    where = np.argwhere(mask)
+    return tuple(int(i) for i in where[np.argmin(where[:, 2])])
+
+
+def check_finite(metrics: dict, start: int, seeds, labels, task: str = "the task") -> None:
+    """Raise PhysicsError, TaskError or SolverError naming sweep point, seed and
+    iteration (and the decision step or sample) of the first failure."""
     shape = np.asarray(metrics["reward"]).shape[:3]
     if "physics_ok" in metrics:
         ok = _flag(metrics, "physics_ok", shape).astype(bool)
@@ -172,6 +256,17 @@ def check_finite(metrics: dict, start: int, seeds, labels) -> None:
                 f"decision step {step}: the simulator state became non-finite. Lower the "
                 "action limits or the controller gains, or use smaller physics time steps."
             )
+    if "bad_reward" in metrics:
+        where = np.asarray(metrics["bad_reward"])
+        if (where[..., 0] >= 0).any():
+            p, s, t = _earliest(where[..., 0] >= 0)
+            sample, step = (int(x) for x in where[p, s, t])
+            at = f"sample {sample}" + (f", decision step {step}" if step >= 0 else "")
+            raise TaskError(
+                f"sweep point {labels[p]!r}, seed {int(seeds[s])}, iteration {start + t}: "
+                f"task {task} returned a non-finite reward ({at}). Fix the task's reward "
+                "for these actions, or narrow its action box (actions are clipped to it)."
+            )
     bad = ~np.isfinite(np.asarray(metrics["reward"]))
     for key in ("eta", "dual"):
         if key in metrics:
@@ -180,8 +275,7 @@ def check_finite(metrics: dict, start: int, seeds, labels) -> None:
         bad |= ~_flag(metrics, "converged", shape).astype(bool).all(axis=-1)
     if not bad.any():
         return
-    where = np.argwhere(bad)
-    p, s, t = (int(i) for i in where[np.argmin(where[:, 2])])  # the earliest iteration
+    p, s, t = _earliest(bad)
     values = {
         k: _flag(metrics, k, shape)[p, s, t]
         for k in ("eta", "xi", "dual", "kl", "solver_iterations", "reward")
@@ -195,6 +289,48 @@ def check_finite(metrics: dict, start: int, seeds, labels) -> None:
     )
 
 
+@dataclasses.dataclass
+class _Blocks:
+    """The P × S (sweep point, seed) pairs of a run, point-major, padded with
+    copies of the last pair into `n` blocks of `width`, block b on device b mod D."""
+
+    seeds: np.ndarray
+    hp: dict
+    width: int
+
+    def __post_init__(self):
+        self.points, self.n_seeds = len(next(iter(self.hp.values()))) if self.hp else 1, len(self.seeds)
+        pairs = self.points * self.n_seeds
+        self.n = -(-pairs // self.width)
+        self.index = np.minimum(np.arange(self.n * self.width), pairs - 1).reshape(self.n, self.width)
+        self.pair_seeds = np.tile(self.seeds, self.points)[self.index]
+        self.pair_hp = {k: np.repeat(v, self.n_seeds)[self.index] for k, v in self.hp.items()}
+        local = jax.local_devices()
+        self.devices = [local[b % len(local)] for b in range(self.n)]
+
+    def hp_of(self, b: int) -> dict:
+        return {k: v[b] for k, v in self.pair_hp.items()}
+
+    def split(self, tree) -> list:
+        """A (P, S, ...) pytree as one (W, ...) pytree per block."""
+        pairs = self.points * self.n_seeds
+        flat = jax.tree.map(lambda x: np.asarray(x).reshape((pairs,) + np.shape(x)[2:]), tree)
+        return [jax.tree.map(lambda x: x[self.index[b]], flat) for b in range(self.n)]
+
+    def join(self, trees: list):
+        """One (W, ...) pytree per block back to (P, S, ...) numpy arrays."""
+        pairs = self.points * self.n_seeds
+
+        def cat(*xs):
+            x = np.concatenate([np.asarray(x) for x in xs])[:pairs]
+            return x.reshape((self.points, self.n_seeds) + x.shape[1:])
+
+        return jax.tree.map(cat, *trees)
+
+
+IN_FLIGHT = 2  # block calls queued per device before the oldest is waited for
+
+
 def run(
     experiment: Experiment,
     seeds,
@@ -206,42 +342,150 @@ def run(
     start: int = 0,
     on_chunk: Callable[[int, Carry, dict], None] | None = None,
     progress: bool = False,
+    block: int | None = None,
+    desc: str = "",
 ):
     """Run `iterations` iterations for every (sweep point, seed), `chunk` at a time.
 
+    The P × S pairs run in blocks of `block` (default `default_block()`) through
+    one compiled program per block shape, spread over the local devices, so a
+    pair's numbers depend only on its seed, its hyperparameters and the block
+    width, never on the other pairs. Compilation comes first (shown with
+    `progress`); then, before anything runs, a run that would not fit in memory
+    raises ResourceError. Waiting for a chunk polls, so Ctrl-C
+    (KeyboardInterrupt) arrives within a fraction of a second; the chunks that
+    finished have been passed to `on_chunk` by then.
+
     Args:
       hp: dict of (P,) arrays (or scalars, broadcast to P = 1).
-      carry/start: resume from a saved carry at iteration `start`.
+      carry/start: resume from a saved (P, S, ...) carry at iteration `start`.
       on_chunk: called after each chunk with (next iteration, carry, metrics so far),
         e.g. to checkpoint.
+      desc: what the progress display calls this run (e.g. "group 2/3").
     Returns:
-      (metrics dict of numpy arrays (P, S, T, ...), final carry).
+      (metrics dict of numpy arrays (P, S, T, ...), final carry (P, S, ...)).
     """
     hp = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in hp.items()}
     p = max(len(v) for v in hp.values()) if hp else 1
     hp = {k: np.broadcast_to(v, (p,)) for k, v in hp.items()}
     labels = labels if labels is not None else [str(i) for i in range(p)]
-    seeds = np.asarray(seeds, np.int32)
-    batched = compiled(experiment)
+    seeds = np.asarray(seeds, np.int32).reshape(-1)
+    if len(seeds) == 0:
+        raise ValueError("run: no seeds given")
+    blocks = _Blocks(seeds, hp, block or default_block())
+    batched = compiled(experiment, blocks.width, tuple(sorted(hp)))
+    length = min(chunk, iterations)  # one executable for every chunk, the last one too
+    _prepare(batched, blocks, length if start < iterations else 0, carry is None, progress, desc)
     if carry is None:
-        carry = batched.init(seeds, hp)
+        carries = [batched.init(blocks.pair_seeds[b], blocks.hp_of(b), blocks.devices[b])
+                   for b in range(blocks.n)]
+    else:
+        carries = blocks.split(carry)
     parts: list[dict] = []
-    bar = _progress(iterations, start, progress)
+    bar = _progress(iterations, start, progress, desc)
     t = start
-    while t < iterations:
-        length = min(chunk, iterations - t)
-        carry, metrics = batched.chunk(carry, hp, t, length)
-        metrics = jax.tree.map(np.asarray, metrics)
-        check_finite(metrics, t, seeds, labels)
-        parts.append(metrics)
-        t += length
+    try:
+        while t < iterations:
+            end = min(t + length, iterations)
+            carries, metrics = _run_chunk(batched, blocks, carries, t, end, length, bar)
+            metrics = {k: v[:, :, : end - t] for k, v in metrics.items()}
+            check_finite(metrics, t, seeds, labels, experiment.task.name)
+            parts.append(metrics)
+            t = end
+            if on_chunk is not None:
+                on_chunk(t, blocks.join(carries), _concat(parts))
+    finally:
         if bar is not None:
-            bar.update(length)
-        if on_chunk is not None:
-            on_chunk(t, carry, _concat(parts))
+            bar.close()
+    return _concat(parts), blocks.join(carries)
+
+
+def _run_chunk(batched, blocks, carries, t, end, length, bar):
+    """Iterations t .. end - 1 of every block, at most IN_FLIGHT calls queued per device."""
+    outs, limit, step = [], IN_FLIGHT * len(set(blocks.devices)), (end - t) / blocks.n
+    for b in range(blocks.n):
+        if b >= limit:
+            _wait(outs[b - limit], bar, step)
+        outs.append(batched.chunk(carries[b], blocks.hp_of(b), t, end, length, blocks.devices[b]))
+    for out in outs[max(0, blocks.n - limit):]:
+        _wait(out, bar, step)
+    metrics = blocks.join([jax.tree.map(np.asarray, o[1]) for o in outs])
+    return [o[0] for o in outs], metrics
+
+
+def _wait(tree, bar, advance):
+    """Block until `tree` is computed, polling so that Ctrl-C is not held up."""
+    for leaf in jax.tree.leaves(tree):
+        while not leaf.is_ready():
+            time.sleep(0.02)
     if bar is not None:
-        bar.close()
-    return _concat(parts), carry
+        bar.update(advance)
+
+
+def _prepare(batched, blocks, length, need_init, progress, desc):
+    """Compile what the run needs (in a worker thread, so the display ticks and
+    Ctrl-C works) and refuse a run that would not fit in memory."""
+    devices = sorted(set(blocks.devices), key=lambda d: d.id)
+    carry = batched.carry_bytes()
+    _check_memory(2 * blocks.n * carry, 0, blocks, carry, devices)
+    jobs = [("init", d, 0) for d in devices if need_init]
+    jobs += [("chunk", d, length) for d in devices if length]
+    _in_thread(lambda: [batched.executable(*job) for job in jobs], progress, desc)
+    if length:
+        _check_memory(2 * blocks.n * carry, batched.working_bytes(length), blocks, carry, devices)
+
+
+def _check_memory(resident, working, blocks, carry, devices):
+    per_device = resident / len(devices) + IN_FLIGHT * working
+    available = _available_bytes(devices[0])
+    if available is None or per_device <= 0.9 * available:
+        return
+    gib = 2.0**30
+    raise ResourceError(
+        f"the run needs about {per_device / gib:.1f} GiB per device ({blocks.n} block(s) of "
+        f"{blocks.width} (point, seed) pair(s): carry {carry / gib:.2f} GiB per block"
+        + (f", {working / gib:.2f} GiB working memory per chunk call" if working else "")
+        + f"), more than 90 % of the {available / gib:.1f} GiB available on "
+        f"{devices[0].platform}. Lower "
+        "samples_per_iteration, algorithm.reuse, algorithm.max_steps, chunk, or the number "
+        "of seeds and sweep points."
+    )
+
+
+def _available_bytes(device) -> int | None:
+    if device.platform != "cpu":
+        stats = device.memory_stats() or {}
+        if "bytes_limit" in stats:
+            return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+        return None
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _in_thread(fn, progress: bool, desc: str):
+    """fn() in a worker thread; the caller's thread shows the elapsed time."""
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    future = pool.submit(fn)
+    pool.shutdown(wait=False)  # an interrupt must not wait for the compiler
+    what, tty = f"compiling {desc or 'the run'} …", sys.stderr.isatty()
+    t0, shown = time.monotonic(), False
+    while True:
+        try:
+            result = future.result(timeout=0.25)
+            break
+        except concurrent.futures.TimeoutError:
+            if progress and (tty or not shown) and time.monotonic() - t0 > 1.0:
+                line = f"\r{what} {time.monotonic() - t0:.0f} s" if tty else what
+                print(line, end="" if tty else "\n", file=sys.stderr, flush=True)
+                shown = True
+    if shown:
+        print(f"\r{what} done in {time.monotonic() - t0:.1f} s", file=sys.stderr, flush=True)
+    return result
 
 
 def _concat(parts):
@@ -250,9 +494,11 @@ def _concat(parts):
     return {k: np.concatenate([m[k] for m in parts], axis=2) for k in parts[0]}
 
 
-def _progress(total, start, enabled):
+def _progress(total, start, enabled, desc=""):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=start, unit="it", desc="iterations")
+    return tqdm(total=total, initial=start, unit="it", desc=desc or "iterations",
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total} it "
+                           "[{elapsed}<{remaining}]")

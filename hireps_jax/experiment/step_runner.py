@@ -16,7 +16,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from hireps_jax.experiment.runner import Carry, init_carry, scan_iterations
+from hireps_jax.experiment.runner import Carry, first_nonfinite, init_carry, scan_iterations
 from hireps_jax.infinite import InfiniteHiREPS, Transitions
 from hireps_jax.sequencing import Episodes, SequencingHiREPS
 from hireps_jax.step_task import StepTask
@@ -55,8 +55,8 @@ class _StepExperiment:
     def init(self, seed, hp) -> Carry:
         return init_carry(self.task, self.learner, seed, hp)
 
-    def chunk(self, carry: Carry, hp, start, length: int):
-        return scan_iterations(self, carry, hp, start, length)
+    def chunk(self, carry: Carry, hp, start, end, length: int):
+        return scan_iterations(self, carry, hp, start, end, length)
 
     def _learn(self, carry: Carry, hp, t):
         """Returns (carry after the update, exploration batch, evaluation batch, metrics)."""
@@ -132,9 +132,11 @@ class SequencingExperiment(_StepExperiment):
 
     def iteration(self, carry: Carry, hp, t):
         carry, episodes, evald, metrics = self._learn(carry, hp, t)
+        rewards = jnp.concatenate([episodes.rewards, episodes.final_rewards[:, None]], axis=1)
         return carry, {
             "reward": jnp.mean(_returns(episodes)),
             "reward_eval": jnp.mean(_returns(evald)),
+            "bad_reward": first_nonfinite(rewards),  # step K + 1: the final reward
             **metrics,
         }
 
@@ -203,5 +205,6 @@ class InfiniteExperiment(_StepExperiment):
             "reward_eval": jnp.mean(ev.rewards),
             # the last fifth of the evaluation rollouts: where the mean policy ends up
             "reward_eval_end": jnp.mean(ev.rewards[:, -max(1, self.learner.max_steps // 5) :]),
+            "bad_reward": first_nonfinite(jnp.where(tr.mask, tr.rewards, 0.0)),
             **metrics,
         }

@@ -1,12 +1,17 @@
 """Run folders: atomic writes, checkpoints, the JSON record, and loading back.
 
     RUN_DIR/
-      config.toml            the config as given, with the sweep that was run
-      record.json            versions, git commit, device, wall time, the points
-      group_000/config.toml  the resolved config of one compiled group
-      group_000/metrics.npz  metrics (P, S, T, ...) for the group's sweep points
-      group_000/checkpoint.npz  while running: carry + metrics so far
-      learning_curves.png    mean ± std over seeds
+      config.toml              the config as given, with the sweep and overrides run
+      record.json              status, versions, git commit, device, wall time, the groups
+      group_000/config.toml    the resolved config of one compiled group
+      group_000/identity.json  everything that determines its numbers (see sweep.identity)
+      group_000/metrics.npz    metrics (P, S, T, ...) for the group's sweep points
+      group_000/checkpoint.npz while running: carry + metrics so far, with the identity
+      learning_curves.png      mean ± std over seeds
+
+Every file is written to a temporary file in the same folder and renamed, with
+the permissions the umask gives; a write that fails raises RunFolderError
+naming the file.
 """
 
 from __future__ import annotations
@@ -23,25 +28,64 @@ from pathlib import Path
 import jax
 import numpy as np
 
+# the packages whose versions can change a run's numbers (part of a group's identity)
 PACKAGES = ("jax", "jaxlib", "optax", "jaxopt", "evosax", "chex", "numpy", "scipy", "mujoco", "mujoco-mjx")
 
 
+class RunFolderError(RuntimeError):
+    """A run folder cannot be written, or holds another run."""
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    path = Path(path)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide results from the group
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise RunFolderError(f"cannot write {path}: {err.strerror or err}") from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
 def write_json(path: Path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, default=_jsonable) + "\n").encode())
+    """Strict JSON: ±inf and nan become the strings "inf", "-inf", "nan"."""
+    text = json.dumps(jsonable(obj), indent=2, allow_nan=False)
+    atomic_write_bytes(path, (text + "\n").encode())
+
+
+def jsonable(obj):
+    """obj with numpy scalars/arrays as Python values, tuples as lists and
+    non-finite floats as strings (what write_json stores)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return "nan" if np.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)
 
 
 def write_toml(path: Path, obj: dict) -> None:
@@ -61,48 +105,78 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
         return {k: f[k] for k in f.files}
 
 
-def save_checkpoint(path: Path, start: int, carry, metrics: dict, seeds, hp: dict) -> None:
+def save_checkpoint(path: Path, start: int, carry, metrics: dict, identity: dict) -> None:
     leaves = jax.tree.leaves(carry)
     arrays = {f"carry_{i}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays.update({f"metric_{k}": v for k, v in metrics.items()})
-    arrays.update({f"hp_{k}": np.asarray(v) for k, v in hp.items()})
     arrays["start"] = np.asarray(start)
-    arrays["seeds"] = np.asarray(seeds)
+    arrays["identity"] = np.asarray(canonical(identity))
     write_npz(path, arrays)
 
 
-def load_checkpoint(path: Path, template, seeds, hp: dict):
-    """(start, carry, metrics) from a checkpoint written for the same seeds and hp."""
+def load_checkpoint(path: Path, treedef, identity: dict):
+    """(start, carry leaves as a pytree of `treedef`, metrics) of a checkpoint
+    written by the run of exactly this identity (RunFolderError otherwise)."""
     data = read_npz(path)
-    same = np.array_equal(data["seeds"], np.asarray(seeds)) and all(
-        f"hp_{k}" in data and np.array_equal(data[f"hp_{k}"], np.asarray(v)) for k, v in hp.items()
-    )
-    if not same:
-        raise ValueError(
-            f"{path} was written for other seeds or hyperparameters; delete it or choose "
-            "another --out directory"
-        )
-    treedef = jax.tree.structure(template)
+    stored = json.loads(str(data["identity"])) if "identity" in data else {}
+    diff = differences(stored, jsonable(identity))
+    if diff or treedef.num_leaves != sum(k.startswith("carry_") for k in data):
+        shown = "; ".join(diff) or "its state has another structure"
+        raise RunFolderError(f"{path} belongs to another run ({shown})")
     leaves = [data[f"carry_{i}"] for i in range(treedef.num_leaves)]
     metrics = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
     return int(data["start"]), jax.tree.unflatten(treedef, leaves), metrics
 
 
+def canonical(obj) -> str:
+    """A JSON text of obj that is equal for equal content."""
+    return json.dumps(jsonable(obj), sort_keys=True, allow_nan=False)
+
+
+def differences(stored, now, prefix="") -> list[str]:
+    """'key: stored → now' for every leaf that differs between two JSON values."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        out = []
+        for k in sorted(set(stored) | set(now), key=str):
+            key = f"{prefix}.{k}" if prefix else str(k)
+            if k not in stored:
+                out.append(f"{key}: (absent) → {now[k]!r}")
+            elif k not in now:
+                out.append(f"{key}: {stored[k]!r} → (absent)")
+            else:
+                out += differences(stored[k], now[k], key)
+        return out
+    if isinstance(stored, list) and isinstance(now, list) and len(stored) == len(now) and not all(
+        isinstance(x, (int, float)) for x in stored + now
+    ):
+        return [d for i, (a, b) in enumerate(zip(stored, now)) for d in differences(a, b, f"{prefix}[{i}]")]
+    return [] if stored == now else [f"{prefix or '<root>'}: {_short(stored)} → {_short(now)}"]
+
+
+def _short(x) -> str:
+    text = repr(x)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def environment_record() -> dict:
+    device = jax.devices()[0]
+    return {
+        "versions": package_versions(),
+        "python": platform.python_version(),
+        "commit": git_commit(),
+        "device": {"platform": device.platform, "kind": device.device_kind, "count": jax.device_count()},
+        "host": {"machine": platform.machine(), "cpus": os.cpu_count(), "cpu": cpu_model()},
+    }
+
+
+def package_versions() -> dict[str, str | None]:
     versions = {}
     for name in PACKAGES:
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = None
-    device = jax.devices()[0]
-    return {
-        "versions": versions,
-        "python": platform.python_version(),
-        "commit": git_commit(),
-        "device": {"platform": device.platform, "kind": device.device_kind, "count": jax.device_count()},
-        "host": {"machine": platform.machine(), "cpus": os.cpu_count(), "cpu": cpu_model()},
-    }
+    return versions
 
 
 def git_commit() -> str:
@@ -148,14 +222,6 @@ def load_run(run_dir: Path) -> list[dict]:
                 {**point, "group": group["dir"], "metrics": {k: v[i] for k, v in metrics.items()}}
             )
     return points
-
-
-def _jsonable(x):
-    if isinstance(x, (np.generic,)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)
 
 
 def _drop_none(obj):

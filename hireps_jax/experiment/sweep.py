@@ -1,22 +1,33 @@
-"""Plan and execute runs: variants × sweep grid, grouped into compiled programs.
+"""Plan and execute runs: variants × sweep grid, grouped into compiled programs,
+each group bound to the run folder that holds its results.
 
 Points whose configs differ only in `hyperparameters.*` share one compiled
 program (the numbers are vmapped); any other difference (options, samples per
 iteration, algorithm, task) makes a new group, compiled once.
+
+A group's *identity* is everything that determines its numbers: the resolved
+config (all static values, the iterations), every point's label and
+hyperparameter values, the seeds, the block width, the device kind, float
+precision and the versions of the numerical packages. A run folder is reused or
+resumed only when every group's identity equals the stored one; otherwise
+`execute` refuses with the differing keys (choose another folder, or
+overwrite). The chunk size is not part of it: it never changes the numbers.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import shutil
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
+import jax
 import numpy as np
 
 from hireps_jax.experiment import build, config, store
-from hireps_jax.experiment.runner import compiled, run
+from hireps_jax.experiment.runner import compiled, default_block, init_carry, run
 
 
 @dataclasses.dataclass
@@ -50,71 +61,201 @@ def plan(cfg: config.ExperimentConfig, sweep: dict[str, list[Any]] | None = None
     return list(groups.values())
 
 
+def identity(group: Group, seeds: int, block: int) -> dict:
+    """What determines a group's numbers (compared before reuse or resume)."""
+    device = jax.devices()[0]
+    static = group.cfg.model_dump(exclude={"variants", "hyperparameters", "name", "description",
+                                           "chunk", "seeds"})
+    return store.jsonable({
+        "config": static,
+        "points": [{"label": p.label, "hp": p.hp} for p in group.points],
+        "seeds": list(range(seeds)),
+        "block": block,
+        "device": f"{device.platform} {device.device_kind}",
+        "x64": bool(jax.config.jax_enable_x64),
+        "versions": store.package_versions(),
+    })
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run; `message` says where it stopped and how to resume."""
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.message = message
+
+
 def execute(
     groups: list[Group],
     seeds: int,
     out: Path | None,
     progress: bool = True,
     base: dict | None = None,
+    overwrite: bool = False,
+    block: int | None = None,
+    say: Callable[[str], None] = print,
 ):
     """Run every group for `seeds` seeds (0..seeds-1); write and return the results.
 
-    With `out`, each group checkpoints after every chunk and a rerun with the same
-    `out` resumes where it stopped; finished groups are not run again.
+    With `out`, each group checkpoints after every chunk and a rerun of the same
+    run into the same `out` reuses finished groups and resumes the others; a
+    folder that holds another run is refused (RunFolderError) unless
+    `overwrite`. The record says running / complete / interrupted / failed;
+    its wall time sums over invocations.
     """
-    t0 = time.time()
-    record = {**store.environment_record(), "seeds": seeds, "status": "running", "groups": []}
-    for i, group in enumerate(groups):
-        record["groups"].append(
-            {"dir": f"group_{i:03d}", "points": [{"label": p.label, "hp": p.hp} for p in group.points]}
-        )
+    if seeds < 1:
+        raise ValueError(f"seeds must be at least 1 (got {seeds})")
+    block = block or default_block()
+    ids = [identity(g, seeds, block) for g in groups]
+    record = {**store.environment_record(), "seeds": seeds, "block": block, "status": "running",
+              "groups": [], "wall_time_s": 0.0, "invocations": []}
+    for i, (group, ident) in enumerate(zip(groups, ids)):
+        record["groups"].append({"dir": f"group_{i:03d}", "status": "pending",
+                                 "points": [{"label": p.label, "hp": p.hp} for p in group.points],
+                                 "identity": ident})
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+        out = Path(out)
+        previous = _claim(out, ids, overwrite)
+        if previous is not None:
+            record["wall_time_s"] = float(previous.get("wall_time_s", 0.0))
+            record["invocations"] = previous.get("invocations", [])
         if base is not None:
             store.write_toml(out / "config.toml", base)
-        store.write_json(out / "record.json", record)
+    t0 = time.time()
+    record["invocations"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                  "commit": record["commit"]})
+
+    def save(status, **extra):
+        record.update(status=status, **extra)
+        record["invocations"][-1].update(status=status, wall_time_s=time.time() - t0)
+        record["wall_time_s"] = sum(x.get("wall_time_s", 0.0) for x in record["invocations"])
+        if out is not None:
+            store.write_json(out / "record.json", store.jsonable(record))
+
+    save("running")
     results = []
-    for i, group in enumerate(groups):
-        gdir = out / f"group_{i:03d}" if out is not None else None
-        results.append(_run_group(group, seeds, gdir, progress))
-    record["status"] = "complete"
-    record["wall_time_s"] = time.time() - t0
-    if out is not None:
-        store.write_json(out / "record.json", record)
+    try:
+        for i, group in enumerate(groups):
+            gdir = out / f"group_{i:03d}" if out is not None else None
+            where = f"group {i + 1}/{len(groups)}"
+            results.append(_run_group(group, ids[i], seeds, block, gdir, progress, where, say,
+                                      record["groups"][i]))
+    except KeyboardInterrupt:
+        running = next((g for g in record["groups"] if g["status"] == "running"), None)
+        done = running.get("iterations_done", 0) if running else 0
+        at = f"iteration {done} of {running['dir']}" if running else "start-up"
+        save("interrupted", interrupted_at=at)
+        raise Interrupted(f"interrupted at {at}; rerun the same command to resume") from None
+    except Exception as err:
+        save("failed", error=f"{type(err).__name__}: {err}")
+        raise
+    save("complete")
     return results, record
 
 
-def _run_group(group: Group, seeds: int, gdir: Path | None, progress: bool):
+def _claim(out: Path, ids: list[dict], overwrite: bool) -> dict | None:
+    """Check that `out` is free or holds this very run; returns its old record."""
+    if out.exists() and not out.is_dir():
+        raise store.RunFolderError(f"{out} is a file; choose a folder with --out")
+    if not out.exists() or not any(out.iterdir()):
+        return None
+    record_path = out / "record.json"
+    if not record_path.exists():
+        if overwrite:
+            raise store.RunFolderError(
+                f"{out} is not empty and not a run folder (no record.json); --overwrite only "
+                "replaces run folders: choose another --out"
+            )
+        raise store.RunFolderError(
+            f"{out} is not empty and not a run folder (no record.json); choose another --out"
+        )
+    if overwrite or not _has_results(out):  # nothing computed there yet: nothing to lose
+        _clear(out)
+        return None
+    try:
+        old = store.load_run_record(out)
+    except ValueError as err:
+        raise store.RunFolderError(f"{record_path}: unreadable ({err}); use --overwrite") from None
+    stored = [g.get("identity") for g in old.get("groups", [])]
+    diff = _run_differences(stored, ids)
+    if diff:
+        shown = "\n  ".join(diff[:12] + ([f"... and {len(diff) - 12} more"] if len(diff) > 12 else []))
+        raise store.RunFolderError(
+            f"{out} holds results of a different run (stored → this run):\n  {shown}\n"
+            f"Use --out to write elsewhere, or --overwrite to replace {out}."
+        )
+    return old
+
+
+def _run_differences(stored: list, now: list[dict]) -> list[str]:
+    if len(stored) != len(now):
+        labels = lambda ids: [p["label"] for i in ids if i for p in i["points"]]  # noqa: E731
+        return [f"groups: {len(stored)} → {len(now)} (points {labels(stored)} → {labels(now)})"]
+    out = []
+    for i, (a, b) in enumerate(zip(stored, now)):
+        if a is None:
+            out.append(f"group_{i:03d}: written without an identity (older version)")
+        else:
+            out += [f"group_{i:03d}: {d}" for d in store.differences(a, b)]
+    return out
+
+
+def _has_results(out: Path) -> bool:
+    return any(out.glob("group_*/metrics.npz")) or any(out.glob("group_*/checkpoint.npz"))
+
+
+def _clear(out: Path) -> None:
+    """Remove what a run writes into `out` (nothing else)."""
+    for path in out.iterdir():
+        if path.is_dir() and path.name.startswith("group_"):
+            shutil.rmtree(path)
+        elif path.name in ("record.json", "config.toml", "learning_curves.png"):
+            path.unlink()
+
+
+def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | None,
+               progress: bool, where: str, say, status: dict):
     cfg = group.cfg
     seed_ids = np.arange(seeds)
     hp = {k: np.asarray([p.hp[k] for p in group.points], np.float32) for k in group.points[0].hp}
     labels = [p.label for p in group.points]
     exp = build.experiment(cfg)
+    name = gdir.name if gdir is not None else where
     if gdir is not None and (gdir / "metrics.npz").exists():
+        if progress:
+            say(f"{name} [{', '.join(labels)}] complete, reused")
+        status.update(status="complete", iterations_done=cfg.iterations)
         return store.read_npz(gdir / "metrics.npz")
     carry, start, done = None, 0, {}
     ckpt = gdir / "checkpoint.npz" if gdir is not None else None
     if ckpt is not None and ckpt.exists():
-        template = compiled(exp).init(seed_ids, hp)
-        start, carry, done = store.load_checkpoint(ckpt, template, seed_ids, hp)
+        template = jax.eval_shape(jax.vmap(jax.vmap(lambda s, h: init_carry(exp.task, exp.learner, s, h),
+                                                    (0, None)), (None, 0)),
+                                  seed_ids.astype(np.int32), hp)
+        start, carry, done = store.load_checkpoint(ckpt, jax.tree.structure(template), ident)
     if gdir is not None:
         store.write_toml(gdir / "config.toml", cfg.model_dump(exclude={"variants"}))
+        store.write_json(gdir / "identity.json", ident)
+    status.update(status="running", iterations_done=start)
+    if progress:
+        head = f"resumes at iteration {start}" if start else "starts"
+        say(f"{name} [{', '.join(labels)}] {head}: {cfg.task.name} / {cfg.algorithm.name}, "
+            f"{len(labels)} point(s) × {seeds} seeds × {cfg.iterations} iterations")
 
     def checkpoint(t, carry_, metrics):
+        status["iterations_done"] = t
         if ckpt is not None:
-            store.save_checkpoint(ckpt, t, carry_, _join(done, metrics), seed_ids, hp)
+            store.save_checkpoint(ckpt, t, carry_, _join(done, metrics), ident)
 
-    if progress:
-        print(f"[{', '.join(labels)}] {cfg.task.name} / {cfg.algorithm.name}: "
-              f"{len(labels)} point(s) × {seeds} seeds × {cfg.iterations} iterations")
     metrics, _ = run(
         exp, seed_ids, hp, cfg.iterations, cfg.chunk, labels=labels, carry=carry,
-        start=start, on_chunk=checkpoint, progress=progress,
+        start=start, on_chunk=checkpoint, progress=progress, block=block, desc=where,
     )
     metrics = _join(done, metrics)
     if gdir is not None:
         store.write_npz(gdir / "metrics.npz", metrics)
         ckpt.unlink(missing_ok=True)
+    status.update(status="complete", iterations_done=cfg.iterations)
     return metrics
 
 
@@ -124,3 +265,6 @@ def _join(done: dict, new: dict) -> dict:
     if not new:
         return done
     return {k: np.concatenate([done[k], new[k]], axis=2) for k in new}
+
+
+__all__ = ["Group", "Interrupted", "Point", "execute", "identity", "plan", "compiled"]
