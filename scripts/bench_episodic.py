@@ -2,17 +2,17 @@
 
 JAX side: the runner of hireps_jax/experiment/runner.py with a fresh
 `Experiment` on the quadratic bandit (`registry.make("quadratic", action_dim=D)`),
-all seeds vmapped, the iterations one `lax.scan` (chunk = iterations). 1 option
+the iterations one `lax.scan` (chunk = iterations). 1 option
 is REPS (`hireps.reps`: O = 1, entropy bound off), 20 options HiREPS with the
 relative entropy bound (κ = 0.9) and random initial option means. Timed after
 compilation, on a second run of the same iterations (short runs are repeated for
 up to 0.5 s and the fastest is kept, on both sides):
   run()  `run(...)` with a fresh `Experiment`, once to compile, then the timed
-         second call (the runner keeps the compiled functions of an equal
-         experiment; should it not, a throw-away persistent compilation cache
-         spares the recompilation, the time then includes re-tracing);
-  exec   the runner's compiled init + chunk alone (metrics to numpy), without
-         run()'s checks and bookkeeping.
+         second call, at the default block width (every seed its own call of
+         one compiled program on a CPU: a seed's numbers never depend on the
+         others);
+  vmap   the same with all seeds vmapped in one block, for the ratio
+         run()/vmap: the cost (or gain) of running seeds in fixed blocks.
 
 NumPy reference (1 option only): plain episodic REPS written here, one seed and
 one iteration at a time in Python: Gaussian N(μ, Σ) with full covariance, the
@@ -60,7 +60,7 @@ from scipy.optimize import minimize  # noqa: E402
 from hireps_jax import registry  # noqa: E402
 from hireps_jax import hireps  # noqa: E402
 from hireps_jax.experiment import runner  # noqa: E402
-from hireps_jax.experiment.runner import BatchedRun, Experiment, SolverError, run  # noqa: E402
+from hireps_jax.experiment.runner import Experiment, SolverError, run  # noqa: E402
 
 OPTIONS = (1, 20)
 ACTION_DIMS = (2, 10, 50)
@@ -103,76 +103,42 @@ def _repeat(timed_call, budget: float = 0.5, most: int = 5):
 
 
 def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict) -> dict:
-    """Throughput of the runner after compilation, two ways.
+    """Throughput of the runner after compilation, at two block widths.
 
-    `run`: `run(...)` with a fresh `Experiment` and chunk = iterations, once to
-    compile, then timed on a second call of the same iterations (the runner
-    keeps the compiled functions of an equal experiment). `exec`: only the
-    runner's compiled init + chunk and the metrics to numpy, without run()'s
-    checks and bookkeeping.
+    `run`: `run(...)` with a fresh `Experiment`, chunk = iterations and the
+    default block width (`runner.default_block()`: every seed its own call on a
+    CPU), once to compile, then timed on a second call. `vmap`: the same with
+    all seeds in one block (one vmapped program, as before the runner cut seeds
+    into fixed blocks): what the batch-independence of the default costs or
+    saves.
     """
     seed_ids = np.arange(seeds)
-    result = dict(error=None)
+    result = dict(error=None, block=runner.default_block())
 
-    def run_once():
+    def run_once(block):
         t0 = time.perf_counter()
         try:
             metrics, _ = run(Experiment(task, learner, samples), seed_ids, hp, iterations,
-                             chunk=iterations)
+                             chunk=iterations, block=block)
         except SolverError as err:  # the computation ran; report the time anyway
             metrics, result["error"] = None, str(err)
         return time.perf_counter() - t0, metrics
 
-    first, _ = run_once()
-    seconds, metrics = _repeat(run_once)
+    first, _ = run_once(None)
+    seconds, metrics = _repeat(lambda: run_once(None))
     result.update(first_s=first, run_seconds=seconds, run_throughput=iterations * seeds / seconds)
-
-    cached = getattr(runner, "compiled", None)  # the runner's cache of compiled experiments
-    batched = cached(Experiment(task, learner, samples)) if cached else BatchedRun(
-        Experiment(task, learner, samples))
-    hp_arrays = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in hp.items()}
-
-    def execute():
-        carry = batched.init(seed_ids, hp_arrays)
-        carry, out = batched.chunk(carry, hp_arrays, 0, iterations)
-        return jax.tree.map(np.asarray, out)
-
-    if cached is None:
-        execute()  # compiles (from the persistent cache)
-
-    def exec_once():
-        t0 = time.perf_counter()
-        res = execute()
-        return time.perf_counter() - t0, res
-
-    exec_s, out = _repeat(exec_once)
-    result.update(exec_seconds=exec_s, exec_throughput=iterations * seeds / exec_s)
-    metrics = metrics if metrics is not None else out
+    run_once(seeds)  # compile the one-block program
+    vmap_s, vmapped = _repeat(lambda: run_once(seeds))
+    result.update(vmap_seconds=vmap_s, vmap_throughput=iterations * seeds / vmap_s)
+    metrics = metrics if metrics is not None else vmapped
+    if metrics is None:
+        return result
     result["final_reward_eval"] = float(np.mean(metrics["reward_eval"][..., -1]))
     if "converged" in metrics:
         result["converged"] = float(np.mean(metrics["converged"]))
     if "solver_iterations" in metrics:
-        it = np.asarray(metrics["solver_iterations"])
-        result["solver_iterations_mean"] = float(it.mean())
-        # a vmapped while loop runs until its slowest seed is done
-        result["solver_iterations_max_over_seeds"] = float(it.max(axis=1).mean())
+        result["solver_iterations_mean"] = float(np.asarray(metrics["solver_iterations"]).mean())
     return result
-
-
-def enable_compilation_cache() -> str:
-    """A throw-away persistent compilation cache: where the runner does not keep
-    compiled experiments itself, a repeated `run` call then loads its executables
-    instead of compiling them again (it still re-traces)."""
-    import atexit  # noqa: PLC0415
-    import shutil  # noqa: PLC0415
-    import tempfile  # noqa: PLC0415
-
-    path = tempfile.mkdtemp(prefix="bench_episodic_xla_")
-    atexit.register(shutil.rmtree, path, ignore_errors=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    return path
 
 
 # --- NumPy/SciPy reference REPS ---------------------------------------------------
@@ -266,8 +232,8 @@ def _fmt(x, digits=0):
 
 def print_table(rows) -> None:
     head = (f"{'O':>3} {'D':>3} {'N':>3} {'seeds':>6} | {'JAX run()':>10} {'run s':>7} "
-            f"{'JAX exec':>10} {'exec s':>7} {'compile+1st s':>13} | {'NumPy':>8} {'NumPy s':>8} | "
-            f"{'run/NumPy':>9} {'exec/NumPy':>10}")
+            f"{'JAX vmap':>10} {'vmap s':>7} {'compile+1st s':>13} | {'NumPy':>8} {'NumPy s':>8} | "
+            f"{'run/NumPy':>9} {'run/vmap':>9}")
     print("throughput in learning iterations × seeds / s")
     print(head)
     print("-" * len(head))
@@ -278,9 +244,9 @@ def print_table(rows) -> None:
         print(
             f"{r['options']:>3} {r['action_dim']:>3} {r['samples']:>3} {r['seeds']:>6} | "
             f"{_fmt(j['run_throughput']):>10} {j['run_seconds']:>7.3f} "
-            f"{_fmt(j['exec_throughput']):>10} {j['exec_seconds']:>7.3f} {j['first_s']:>13.1f} | "
+            f"{_fmt(j['vmap_throughput']):>10} {j['vmap_seconds']:>7.3f} {j['first_s']:>13.1f} | "
             f"{_fmt(n['throughput']):>8} {n['seconds']:>8.3f} | "
-            f"{_fmt(r['ratio'], 1):>9} {_fmt(r['exec_ratio'], 1):>10}{note}{err}"
+            f"{_fmt(r['ratio'], 1):>9} {_fmt(r['block_ratio'], 2):>9}{note}{err}"
         )
 
 
@@ -304,18 +270,18 @@ def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -
             jax=j, numpy=ref,
             numpy_reference="REPS, 1 option" + ("" if o == 1 else "; ratio vs the 1-option reference"),
             ratio=j["run_throughput"] / ref["throughput"],
-            exec_ratio=j["exec_throughput"] / ref["throughput"],
+            block_ratio=j["run_throughput"] / j["vmap_throughput"],
         )
         rows.append(row)
         print(f"O={o:<2} D={d:<2} N={n:<2} seeds={s:<3}: JAX run() {j['run_throughput']:,.0f} "
-              f"it·seed/s ({j['run_seconds']:.3f} s; exec {j['exec_seconds']:.3f} s; compile+first "
+              f"it·seed/s ({j['run_seconds']:.3f} s; one vmapped block {j['vmap_seconds']:.3f} s; compile+first "
               f"{j['first_s']:.1f} s), NumPy {ref['throughput']:,.0f} it·seed/s "
               f"({ref['seconds']:.3f} s), ratio {row['ratio']:.1f}"
               + (f"  [{j['error'][:100]}]" if j.get("error") else ""), flush=True)
         write_json_atomic(out, record)  # partial results survive an interrupt
     print()
     print(f"{iterations} iterations. JAX run(): a second `run` call (fresh Experiment, after "
-          "one to compile); exec: the runner's compiled init + chunk alone. O = 1 is REPS "
+          "one to compile) at the default block width; vmap: all seeds in one block. O = 1 is REPS "
           "(hireps.reps); O = 20 HiREPS, its ratios are against the 1-option NumPy REPS "
           "reference (there is no NumPy HiREPS).")
     print_table(rows)
@@ -340,8 +306,8 @@ def device_report(seeds_list, iterations, out: Path) -> list:
         j = time_jax(task, learner, samples, s, iterations, hp)
         rows.append(dict(seeds=s, jax=j))
         print(f"puddle HiREPS O=2 N={samples} seeds={s}: run() {j['run_throughput']:,.0f} "
-              f"it·seed/s ({j['run_seconds']:.3f} s for {iterations} iterations; exec "
-              f"{j['exec_seconds']:.3f} s; compile+first {j['first_s']:.1f} s)"
+              f"it·seed/s ({j['run_seconds']:.3f} s for {iterations} iterations; one vmapped "
+              f"block {j['vmap_seconds']:.3f} s; compile+first {j['first_s']:.1f} s)"
               + (f"  [{j['error'][:100]}]" if j.get("error") else ""), flush=True)
         write_json_atomic(out, record)
     return rows
@@ -365,8 +331,6 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=None, help=f"timed iterations (default {ITERATIONS})")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_episodic.json")
     args = ap.parse_args(argv)
-    if getattr(runner, "compiled", None) is None:
-        enable_compilation_cache()
     if args.device_report:
         device_report(args.seeds or (1000, 10000), args.iterations or ITERATIONS, args.out)
         print(f"wrote {args.out}")

@@ -139,23 +139,20 @@ def bench_learning(seeds_list, iterations, record, out, names=tuple(LEARNING)):
             for n_seeds in seeds_list:
                 seeds = np.arange(n_seeds)
                 t0 = time.perf_counter()
-                _, carry = runner.run(exp, seeds, hp, 1, chunk=1)  # compile + one iteration
+                # compile + one chunk, then the timed second chunk (the same executable)
+                _, carry = runner.run(exp, seeds, hp, iterations, chunk=iterations)
                 first = time.perf_counter() - t0
-                compiled = runner.compiled(exp)
-                hp_arr = {k: np.atleast_1d(np.float32(v)) for k, v in hp.items()}
-                carry, m = compiled.chunk(carry, hp_arr, 1, iterations)  # compile the timed length
-                jax.block_until_ready(m)
                 t0 = time.perf_counter()
-                carry, m = compiled.chunk(carry, hp_arr, 1 + iterations, iterations)
-                jax.block_until_ready(m)
+                runner.run(exp, seeds, hp, 2 * iterations, chunk=iterations, carry=carry,
+                           start=iterations)
                 dt = time.perf_counter() - t0
                 res = {"task": name, "backend": backend, "seeds": n_seeds, "iterations": iterations,
                        "seconds": dt, "iterations_per_s": iterations / dt,
                        "iteration_seeds_per_s": iterations * n_seeds / dt,
-                       "first_iteration_s": first}
+                       "first_chunk_s": first}
                 results.append(res)
                 print(f"{name:12s} {backend:8s} {n_seeds:4d} seeds: {iterations / dt:8.3f} it/s, "
-                      f"{iterations * n_seeds / dt:9.1f} it·seeds/s (first iteration incl. "
+                      f"{iterations * n_seeds / dt:9.1f} it·seeds/s (first chunk incl. "
                       f"compile {first:.1f} s)", flush=True)
                 _write(out, record, quiet=True)
 

@@ -1,14 +1,11 @@
 """The batched runner: a seed's learning curve is a function of the seed and its
 hyperparameters only, and failures name the sweep point, seed and iteration.
 
-Chunking and interrupt-and-resume reproduce a run bit for bit. Neighbours in the
-batch (other seeds, other sweep points) change neither the random streams nor
-the algorithm, but XLA compiles the (P, S) batch for its size, so some sums may
-round differently than for a lone seed. With LLVM at -O0 (tests/conftest.py)
-the 2 × 3 batch below is bit-identical to the lone runs; at XLA's default level
-only its evaluation return differs (by ~1e-10), and on a contextual task the
-M-step's weighted sums differ by an ulp, which the learning dynamics amplify to
-~1e-7 within 12 iterations. Those comparisons therefore use a tolerance.
+Chunking and interrupt-and-resume reproduce a run bit for bit. The (sweep point,
+seed) pairs run in fixed-width blocks of one compiled program, so neighbours in
+the batch (other seeds, other sweep points, the position in the batch) change
+nothing either: bit-identical in all three settings, at the default block width
+(1 on the CPU) and at a width that puts several pairs in one vmapped block.
 """
 
 import dataclasses
@@ -20,7 +17,7 @@ import pytest
 
 from hireps_envs.bandit import QuadraticBandit
 from hireps_jax import hireps
-from hireps_jax.experiment import runner
+from hireps_jax.experiment import build, config, runner
 
 NAN_FROM = 1000  # the determinism runs stay far below it
 ITERATIONS = 12
@@ -95,14 +92,6 @@ def assert_same(a, b):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
-def assert_close(a, b, what=""):
-    a, b = np.asarray(a), np.asarray(b)
-    if a.dtype.kind in "biu":  # counts, flags, keys: exact
-        np.testing.assert_array_equal(a, b, err_msg=what)
-    else:
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5, err_msg=what)
-
-
 def metrics_at(metrics, p, s):
     return {k: v[p : p + 1, s : s + 1] for k, v in metrics.items()}
 
@@ -140,24 +129,16 @@ def test_interrupt_and_resume_equals_uninterrupted(alone, seeds):
 
 
 def test_seeds_and_sweep_points_beside_do_not_change_a_seed(alone, seeds, batch):
-    """Every (sweep point, seed) of a 2 × 3 batch equals that seed run alone at that point:
-    neither the other seeds nor the other hyperparameter values leak into it. Exact where
-    no float rounding is involved; otherwise to 1e-5 abs + 1e-4 rel (the ulp differences of
-    the batched program stay below 1e-6 over 12 iterations; the KL is only determined to
-    the solver tolerance 1e-5). A leak (wrong key, wrong hp) shows as O(1e-2)."""
+    """Every (sweep point, seed) of a 2 × 3 batch equals that seed run alone at that
+    point, bit for bit: neither the other seeds nor the other hyperparameter values
+    leak into it."""
     metrics, carry = batch
     assert metrics["reward"].shape == (len(EPSILONS), len(seeds), ITERATIONS)
     for p, eps in enumerate(EPSILONS):
         for s, seed in enumerate(seeds):
             ref, ref_carry = alone(int(seed), eps)
-            got = metrics_at(metrics, p, s)
-            assert got.keys() == ref.keys()
-            # before the first update: same key, same initial policy -> equal up to the
-            # rounding of batched kernels (1 ulp)
-            np.testing.assert_allclose(got["reward"][..., 0], ref["reward"][..., 0], rtol=1e-6)
-            for key in ref:
-                assert_close(got[key], ref[key], key)
-            jax.tree.map(assert_close, carry_at(carry, p, s), ref_carry)
+            assert_same(metrics_at(metrics, p, s), ref)
+            jax.tree.map(np.testing.assert_array_equal, carry_at(carry, p, s), ref_carry)
     # the sweep points share the seeds' random streams, yet learn differently
     assert not np.allclose(metrics["eta"][0], metrics["eta"][1], rtol=1e-2)
     assert np.all(metrics["kl"][0] <= EPSILONS[0] + 1e-3) and np.all(metrics["kl"][1] <= EPSILONS[1] + 1e-3)
@@ -165,13 +146,81 @@ def test_seeds_and_sweep_points_beside_do_not_change_a_seed(alone, seeds, batch)
     assert not np.allclose(metrics["reward"][:, 0], metrics["reward"][:, 2], rtol=1e-2)
 
 
-def test_nan_reward_raises_solver_error_naming_seed_and_iteration(seeds, batch):
+SETTINGS = {
+    "episodic": dict(
+        samples_per_iteration=12, task={"name": "quadratic", "action_dim": 2, "context_dim": 1},
+        algorithm={"name": "hireps", "options": 2, "value_features": [{"type": "linear"}]},
+    ),
+    "sequencing": dict(
+        setting="sequencing", samples_per_iteration=10, eval_contexts=2,
+        task={"name": "viapoint-seq"},
+        algorithm={"name": "hireps", "options": 2, "value_features": [{"type": "squared"}],
+                   "solver_maxiter": 100},
+    ),
+    "infinite": dict(
+        setting="infinite", samples_per_iteration=3, eval_contexts=2, task={"name": "pendulum"},
+        algorithm={"name": "hireps", "options": 2, "max_steps": 15, "solver_maxiter": 100,
+                   "value_features": [{"type": "fourier", "order": 2, "low": [-3.1416, -12.0],
+                                       "high": [3.1416, 12.0]}]},
+    ),
+}
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+@pytest.mark.parametrize("block", [None, 4])
+def test_batch_composition_does_not_change_a_seed(setting, block):
+    """Seed 5 alone equals seed 5 at position 0 and at position 7 of a 10-seed batch,
+    bit for bit (block None: the default width; 4: several seeds per vmapped block,
+    position 7 the last of its block, position 0 the first)."""
+    cfg = config.validate({"name": setting, "iterations": 3, "chunk": 2,
+                           "hyperparameters": {"init_mean_std": 0.5}, **SETTINGS[setting]})
+    exp = build.experiment(cfg)
+    hp = build.hyperparameters(cfg, exp.learner)
+    first = np.array([5, 0, 1, 2, 3, 4, 6, 7, 8, 9])
+    seventh = np.array([0, 1, 2, 3, 4, 6, 7, 5, 8, 9])
+    lone, lone_carry = runner.run(exp, [5], hp, 3, chunk=2, block=block)
+    assert np.all(np.isfinite(lone["reward"])) and lone["reward"].shape == (1, 1, 3)
+    for order, pos in ((first, 0), (seventh, 7)):
+        metrics, carry = runner.run(exp, order, hp, 3, chunk=2, block=block)
+        assert_same(metrics_at(metrics, 0, pos), lone)
+        jax.tree.map(np.testing.assert_array_equal, carry_at(carry, 0, pos), lone_carry)
+        # a different seed beside it really is different
+        assert not np.array_equal(metrics["reward"][0, pos], metrics["reward"][0, (pos + 1) % 10])
+
+
+def test_episodic_actions_are_clipped_to_the_box():
+    """With reward sum(a) on the box [-1, 1]², learning pushes the sampled actions out
+    of the box, but the task only ever sees clipped ones: its reward never exceeds 2,
+    the clipped fraction is reported, and the learner keeps the unclipped samples."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Linear(QuadraticBandit):
+        action_low = property(lambda self: (-1.0,) * self.action_dim)
+        action_high = property(lambda self: (1.0,) * self.action_dim)
+
+        def reward(self, key, task_state, context, action, iteration):
+            return jnp.sum(action)
+
+    task = Linear(action_dim=2)
+    learner = hireps.reps(2, samples_per_iteration=10, init_mean=(0.0, 0.0))
+    exp = runner.Experiment(task, learner, 10)
+    metrics, carry = runner.run(exp, [0], {**learner.hyperparameters(), "init_std": 1.0}, 15)
+    assert np.all(metrics["reward"] <= 2.0 + 1e-6) and np.all(metrics["reward_eval"] <= 2.0 + 1e-6)
+    assert metrics["clipped"].shape == (1, 1, 15)
+    assert 0.0 < metrics["clipped"][0, 0, 0] < 1.0 and metrics["clipped"][0, 0, -1] > 0.9
+    mean = np.asarray(carry.learner.policy.mean).reshape(-1)
+    assert np.all(mean > 1.0), mean  # the learner's own (unclipped) mean left the box
+    assert metrics["reward_eval"][0, 0, -1] == pytest.approx(2.0)
+
+
+def test_nan_reward_raises_task_error_naming_task_seed_iteration_and_sample(seeds, batch):
     _, carry = batch  # resume the batch just before the task turns NaN for seeds[1]
-    with pytest.raises(runner.SolverError) as err:
+    with pytest.raises(runner.TaskError) as err:
         runner.run(EXP, seeds, hp(np.array(EPSILONS)), NAN_FROM + 2, chunk=3, carry=carry,
                    start=NAN_FROM - 1, labels=["eps=0.5", "eps=1.0"])
     msg = str(err.value)
     assert f"seed {int(seeds[1])}," in msg
     assert f"iteration {NAN_FROM}:" in msg  # the chunk started at NAN_FROM - 1
-    assert "'eps=0.5'" in msg
+    assert "'eps=0.5'" in msg and "task FlakyQuadratic returned a non-finite reward (sample 0)" in msg
+    assert "dual solver" not in msg
     assert flagged(int(seeds[1])) and not flagged(int(seeds[0])) and not flagged(int(seeds[2]))

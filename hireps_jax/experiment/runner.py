@@ -189,16 +189,13 @@ class BatchedRun:
         return int(mem.temp_size_in_bytes + mem.output_size_in_bytes + mem.argument_size_in_bytes)
 
     def init(self, seeds, hp, device) -> Carry:
-        return self.executable("init", device)(*_on(device, (seeds, hp)))
+        """The initial carry of one block; seeds (W,) and hp {k: (W,)} on `device`."""
+        return self.executable("init", device)(seeds, hp)
 
-    def chunk(self, carry, hp, start: int, end: int, length: int, device):
-        """Iterations start .. end - 1 (end - start <= length) of one block."""
-        exe = self.executable("chunk", device, length)
-        return exe(carry, *_on(device, (hp, jnp.int32(start), jnp.int32(end))))
-
-
-def _on(device, tree):
-    return jax.device_put(tree, device)
+    def chunk(self, carry, hp, start, end, length: int, device):
+        """Iterations start .. end - 1 (end - start <= length) of one block; hp, start
+        and end (int32 scalars) on `device`."""
+        return self.executable("chunk", device, length)(carry, hp, start, end)
 
 
 @functools.lru_cache(maxsize=32)
@@ -307,9 +304,14 @@ class _Blocks:
         self.pair_hp = {k: np.repeat(v, self.n_seeds)[self.index] for k, v in self.hp.items()}
         local = jax.local_devices()
         self.devices = [local[b % len(local)] for b in range(self.n)]
+        self.hp_on_device = [
+            jax.device_put({k: v[b] for k, v in self.pair_hp.items()}, self.devices[b])
+            for b in range(self.n)
+        ]
 
-    def hp_of(self, b: int) -> dict:
-        return {k: v[b] for k, v in self.pair_hp.items()}
+    def scalars(self, *values) -> dict:
+        """int32 device scalars of `values`, per device."""
+        return {d: jax.device_put([np.int32(v) for v in values], d) for d in set(self.devices)}
 
     def split(self, tree) -> list:
         """A (P, S, ...) pytree as one (W, ...) pytree per block."""
@@ -377,8 +379,11 @@ def run(
     length = min(chunk, iterations)  # one executable for every chunk, the last one too
     _prepare(batched, blocks, length if start < iterations else 0, carry is None, progress, desc)
     if carry is None:
-        carries = [batched.init(blocks.pair_seeds[b], blocks.hp_of(b), blocks.devices[b])
-                   for b in range(blocks.n)]
+        carries = [
+            batched.init(jax.device_put(blocks.pair_seeds[b], blocks.devices[b]),
+                         blocks.hp_on_device[b], blocks.devices[b])
+            for b in range(blocks.n)
+        ]
     else:
         carries = blocks.split(carry)
     parts: list[dict] = []
@@ -403,10 +408,14 @@ def run(
 def _run_chunk(batched, blocks, carries, t, end, length, bar):
     """Iterations t .. end - 1 of every block, at most IN_FLIGHT calls queued per device."""
     outs, limit, step = [], IN_FLIGHT * len(set(blocks.devices)), (end - t) / blocks.n
+    bounds = blocks.scalars(t, end)
     for b in range(blocks.n):
         if b >= limit:
             _wait(outs[b - limit], bar, step)
-        outs.append(batched.chunk(carries[b], blocks.hp_of(b), t, end, length, blocks.devices[b]))
+        dev = blocks.devices[b]
+        start_end = bounds[dev]
+        outs.append(batched.chunk(carries[b], blocks.hp_on_device[b], start_end[0], start_end[1],
+                                  length, dev))
     for out in outs[max(0, blocks.n - limit):]:
         _wait(out, bar, step)
     metrics = blocks.join([jax.tree.map(np.asarray, o[1]) for o in outs])

@@ -146,10 +146,13 @@ def differences(stored, now, prefix="") -> list[str]:
             else:
                 out += differences(stored[k], now[k], key)
         return out
-    if isinstance(stored, list) and isinstance(now, list) and len(stored) == len(now) and not all(
-        isinstance(x, (int, float)) for x in stored + now
+    if isinstance(stored, list) and isinstance(now, list) and any(
+        isinstance(x, (dict, list)) for x in stored + now
     ):
-        return [d for i, (a, b) in enumerate(zip(stored, now)) for d in differences(a, b, f"{prefix}[{i}]")]
+        out = [d for i, (a, b) in enumerate(zip(stored, now)) for d in differences(a, b, f"{prefix}[{i}]")]
+        out += [f"{prefix}[{i}]: (absent) → {_short(b)}" for i, b in enumerate(now) if i >= len(stored)]
+        out += [f"{prefix}[{i}]: {_short(a)} → (absent)" for i, a in enumerate(stored) if i >= len(now)]
+        return out
     return [] if stored == now else [f"{prefix or '<root>'}: {_short(stored)} → {_short(now)}"]
 
 
