@@ -167,7 +167,8 @@ def make_evaluator(env: BraxStepTaskEnv, rollouts: int, decisions: int):
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, required=True, help="JSON record (written atomically)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="JSON record, written atomically (default runs/ppo_pendulum_seed<SEED>.json)")
     p.add_argument("--target", type=float, default=None, help="reward_eval (per decision) to reach")
     p.add_argument("--quick", action="store_true", help="smoke run (100k decisions)")
     p.add_argument("--timesteps", type=int, default=None, help="training decisions")
@@ -186,6 +187,8 @@ def main(argv=None) -> dict:
     p.add_argument("--task-param", action="append", default=[], metavar="KEY=VALUE",
                    help="pendulum parameter (JSON value), e.g. --task-param d=5")
     args = p.parse_args(argv)
+    if args.out is None:
+        args.out = ROOT / "runs" / f"ppo_pendulum_seed{args.seed}.json"
 
     task = make_task(args.task_param)
     d = int(task.d)

@@ -9,6 +9,8 @@ nothing either: bit-identical in all three settings, at the default block width
 """
 
 import dataclasses
+import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -224,3 +226,29 @@ def test_nan_reward_raises_task_error_naming_task_seed_iteration_and_sample(seed
     assert "'eps=0.5'" in msg and "task FlakyQuadratic returned a non-finite reward (sample 0)" in msg
     assert "dual solver" not in msg
     assert flagged(int(seeds[1])) and not flagged(int(seeds[0])) and not flagged(int(seeds[2]))
+
+
+def test_two_devices_give_the_numbers_of_one(tmp_path):
+    """Blocks dealt out to two (CPU host) devices run the same program as on one device:
+    the metrics of a 3-seed run are bit-identical."""
+    import subprocess
+    import sys
+
+    code = f"""
+import os
+os.environ["XLA_FLAGS"] += " --xla_force_host_platform_device_count=2"
+import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})
+import jax, numpy as np
+assert jax.local_device_count() == 2
+import test_runner as t
+m, _ = t.runner.run(t.EXP, [0, 1, 2], t.hp(1.0), 6, chunk=3)
+np.savez({str(tmp_path / "two.npz")!r}, **m)
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")})
+    assert proc.returncode == 0, proc.stderr
+    one, _ = runner.run(EXP, [0, 1, 2], hp(1.0), 6, chunk=3)
+    with np.load(tmp_path / "two.npz") as two:
+        assert set(two.files) == set(one)
+        for key in one:
+            np.testing.assert_array_equal(two[key], one[key], err_msg=key)
