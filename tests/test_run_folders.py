@@ -275,3 +275,17 @@ def test_sigint_keeps_finished_chunks_and_resumes_to_the_same_numbers(tmp_path):
     (point,) = store.load_run(out)
     for key in ("reward", "reward_eval", "eta", "kl"):
         np.testing.assert_array_equal(point["metrics"][key], ref[key][0], err_msg=key)
+
+
+def test_plain_episodic_run_loads_neither_jaxopt_nor_mjx(tmp_path):
+    """Their import-time warnings ("no longer maintained", "Failed to import warp") stay
+    out of a run that does not use them."""
+    code = (f"import sys; from typer.testing import CliRunner; from hireps_jax.cli import app; "
+            f"r = CliRunner().invoke(app, ['run', {str(write(tmp_path, BASE))!r}, '--out', "
+            f"{str(tmp_path / 'o')!r}, '--no-progress']); assert r.exit_code == 0, r.output; "
+            f"print(sorted(m for m in ('jaxopt', 'mujoco.mjx', 'evosax', 'brax') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True,
+                          text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+    assert "Warning" not in proc.stderr, proc.stderr
