@@ -70,7 +70,7 @@ def main(argv=None):
     for name in args.configs:
         exp, hp, iterations = experiment(name)
         for seeds in args.seeds:
-            if name == "pendulum-inf" and seeds > 10:
+            if name == "pendulum-inf" and seeds > 10 and jax.default_backend() == "cpu":
                 continue  # minutes per row on two cores
             ref_first, ref = timed(exp, hp, seeds, iterations, seeds, args.repeats)
             for b in args.blocks:
