@@ -52,6 +52,8 @@ def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[in
     Ctrl-C keeps the finished chunks (exit 130)."""
     import tomllib
 
+    import jax
+
     from hireps_jax.experiment import config, plots, store, sweep as sweeps
     from hireps_jax.experiment.runner import PhysicsError, ResourceError, SolverError, TaskError
 
@@ -72,8 +74,9 @@ def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[in
                                    overwrite=overwrite, block=block,
                                    say=lambda m: typer.echo(m, err=True))
         png = plots.plot_runs([out])
-    except sweeps.Interrupted as stop:
-        typer.secho(stop.message, fg="yellow", err=True)
+    except KeyboardInterrupt as stop:
+        message = stop.message if isinstance(stop, sweeps.Interrupted) else "interrupted"
+        typer.secho(message, fg="yellow", err=True)
         sys.stderr.flush()
         sys.stdout.flush()
         os._exit(130)  # do not wait for the computation still running in the background
@@ -81,6 +84,12 @@ def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[in
         if debug:
             raise
         _fail(str(err))
+    except jax.errors.JaxRuntimeError as err:  # e.g. out of device memory, a physics time-out
+        if debug:
+            raise
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        _fail(f"the computation failed: {lines[0][:400] if lines else type(err).__name__}"
+              " (--debug shows the traceback)")
     typer.echo(f"wrote {out} ({record['invocations'][-1]['wall_time_s']:.1f} s, "
                f"{record['wall_time_s']:.1f} s in all); plot: {png}")
 

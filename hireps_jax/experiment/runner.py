@@ -135,9 +135,10 @@ def default_block(platform: str | None = None) -> int:
 @dataclasses.dataclass
 class BatchedRun:
     """Compiled init/chunk functions of an experiment over one block of `block`
-    (sweep point, seed) pairs: `init(seeds (W,), hp {k: (W,)})`,
-    `chunk(carry, hp, start, length)`. Every block of a run, on any local device,
-    runs the same executable, so a pair's numbers never depend on its neighbours."""
+    (sweep point, seed) pairs: `init(seeds (W,), hp {k: (W,)})` and
+    `chunk(carry, hp, start, end, length)`, compiled ahead of time per device. Every
+    block of a run, on any local device, runs the same executable, so a pair's
+    numbers never depend on its neighbours."""
 
     experiment: Experiment
     block: int

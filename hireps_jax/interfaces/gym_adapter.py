@@ -3,7 +3,8 @@
     env = gymnasium.make("Pendulum-v1")
     learner = pendulum_v1_learner()              # or any InfiniteHiREPS of matching dims
     collector = GymCollector(env, learner, seed=0)
-    state, history = collector.train(learner.hyperparameters() | {"epsilon": 0.5}, iterations=20)
+    hp = learner.hyperparameters() | {"epsilon": 0.5, "init_mean_std": 1.0}
+    state, history = collector.train(hp, iterations=40)
 
 The environment runs in a plain Python loop on the CPU (no jit, any gymnasium
 env with Box spaces); only the policy (`learner.act`) and the update
@@ -125,7 +126,8 @@ class GymCollector:
         state: InfiniteState | None = None, log=None,
     ) -> tuple[InfiniteState, list[dict]]:
         """`iterations` of collect + tell; returns the final state and per-iteration stats
-        (collection stats plus the learner's kl, entropy, eta, active_options, converged)."""
+        (collection stats plus the learner's kl, entropy, eta, active_options, converged,
+        entropy_fallback)."""
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
             raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
         key = jax.random.PRNGKey(self.seed) if key is None else key
@@ -147,6 +149,7 @@ class GymCollector:
                 eta=float(info["eta"]),
                 active_options=int(info["active_options"]),
                 converged=bool(info["converged"]),
+                entropy_fallback=bool(info["entropy_fallback"]),
                 wall_s=time.perf_counter() - t0,
             )
             if not np.isfinite(stats["kl"]):
@@ -160,23 +163,52 @@ class GymCollector:
 
 
 def pendulum_v1_learner(
-    n_options: int = 5, rollouts: int = 10, max_steps: int = 100, reuse: int = 1,
-    fourier_order: int = 3, reset_probability: float = 0.02,
+    n_options: int = 5, rollouts: int = 30, max_steps: int = 100, reuse: int = 3,
+    fourier_order: int | None = None, reset_probability: float = 0.02,
+    rbf_grid: tuple[int, int] = (8, 5), solver_maxiter: int = 500,
 ) -> InfiniteHiREPS:
     """InfiniteHiREPS for Gymnasium's `Pendulum-v1` (obs cos θ, sin θ, θ̇; torque in [-2, 2]).
 
-    Value features: Fourier basis of order `fourier_order` on [-1, 1]² × [-8, 8];
-    gating: constant + squared expansion; sub-policies linear in the observation.
+    Value features (default): a grid of `rbf_grid` = (angles, velocities) RBFs
+    centred on the circle (cos φ_j, sin φ_j), φ_j = 2πj/angles, times θ̇_k ∈
+    linspace(-8, 8, velocities), with length scales equal to the centre spacing
+    (chord 2 sin(π/angles) on the circle, 16/(velocities - 1) in θ̇). With
+    `fourier_order` set: the Fourier basis of that order on the box [-1, 1]² ×
+    [-8, 8] instead. Order 2 (26 features, the former default) is too smooth
+    for the swing-up value function: the observation only covers the unit
+    circle of the (cos θ, sin θ) square, and with it the mean policy did not
+    improve in 30-40 iterations (scripts/example_gym_pendulum.py documents
+    the numbers); order 4 (124 features) learns but is slower.
+    Gating: constant + squared expansion; sub-policies linear in the
+    observation (§2.9.4: several linear sub-policies with a soft-max gating).
+    `solver_maxiter`: iterations of the dual minimiser (the default 200 of
+    `HiREPS` leaves the value function of this dual under-fitted).
+    Use with hp `init_mean_std` > 0 (the example uses 1.0): with identical
+    initial options the responsibilities stay uniform and the options never
+    separate.
     """
-    low, high = (-1.0, -1.0, -8.0), (1.0, 1.0, 8.0)
+    if fourier_order is not None:
+        value = F.Fourier(fourier_order, (-1.0, -1.0, -8.0), (1.0, 1.0, 8.0))
+    else:
+        n_angle, n_vel = rbf_grid
+        if n_angle < 3 or n_vel < 2:
+            raise ValueError(f"rbf_grid must be at least (3, 2), got {rbf_grid}")
+        angles = 2 * np.pi * np.arange(n_angle) / n_angle
+        vels = np.linspace(-8.0, 8.0, n_vel)
+        centers = tuple(
+            (float(np.cos(a)), float(np.sin(a)), float(v)) for a in angles for v in vels
+        )
+        chord2 = float((2 * np.sin(np.pi / n_angle)) ** 2)
+        value = F.RBF(centers, (chord2, chord2, float((16.0 / (n_vel - 1)) ** 2)))
     core = HiREPS(
         action_dim=1,
         context_dim=3,
         n_options=n_options,
         samples_per_iteration=rollouts * max_steps,
         reuse=reuse,
-        value_features=F.Concat((F.Fourier(fourier_order, low, high),)),
+        value_features=F.Concat((value,)),
         gating_features=F.Concat((F.Constant(), F.Squared())),
+        solver_maxiter=solver_maxiter,
     )
     return InfiniteHiREPS(core, rollouts=rollouts, reset_probability=reset_probability)
 
