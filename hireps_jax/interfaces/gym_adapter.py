@@ -175,10 +175,11 @@ def pendulum_v1_learner(
     (chord 2 sin(π/angles) on the circle, 16/(velocities - 1) in θ̇). With
     `fourier_order` set: the Fourier basis of that order on the box [-1, 1]² ×
     [-8, 8] instead. Order 2 (26 features, the former default) is too smooth
-    for the swing-up value function: the observation only covers the unit
-    circle of the (cos θ, sin θ) square, and with it the mean policy did not
-    improve in 30-40 iterations (scripts/example_gym_pendulum.py documents
-    the numbers); order 4 (124 features) learns but is slower.
+    for the swing-up value function (the observation only covers the unit
+    circle of the (cos θ, sin θ) square): with it the example's mean policy
+    got to -4.7 per decision in 40 iterations, with the RBFs to -0.7
+    (scripts/example_gym_pendulum.py has the numbers); order 4 (124
+    features) learns but is slower.
     Gating: constant + squared expansion; sub-policies linear in the
     observation (§2.9.4: several linear sub-policies with a soft-max gating).
     `solver_maxiter`: iterations of the dual minimiser (the default 200 of
