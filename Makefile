@@ -2,6 +2,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEMO_ARGS ?=
 
 .PHONY: install demo test test-slow reproduce bench clean
 
@@ -14,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/hireps run configs/puddle.toml --seeds 10 --out runs/demo
+	$(BIN)/hireps run configs/puddle.toml --seeds 10 --out runs/demo $(DEMO_ARGS)
 
 test: $(STAMP)
 	$(BIN)/pytest -q

@@ -17,6 +17,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__,
                   pretty_exceptions_enable=False)
 
 SEEDS = typer.Option(min=1, help="number of seeds 0..N-1 (default: the config's)")
+ITERATIONS = typer.Option(min=1, help="iterations (default: the config's)")
 OUT = typer.Option(help="run folder (default runs/<name>)")
 OVERWRITE = typer.Option(help="replace the results in the run folder if they belong to another run")
 BLOCK = typer.Option(min=1, help="(point, seed) pairs per compiled batch (default: 1 on a CPU, "
@@ -99,7 +100,7 @@ def run(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG", help="TOML experiment config")],
     set_: Annotated[Optional[list[str]], typer.Option(
         "--set", help="KEY=VALUE override of the config (repeatable), e.g. hyperparameters.epsilon=0.5")] = None,
-    iterations: Annotated[Optional[int], typer.Option(min=1, help="iterations (default: the config's)")] = None,
+    iterations: Annotated[Optional[int], ITERATIONS] = None,
     seeds: Annotated[Optional[int], SEEDS] = None,
     out: Annotated[Optional[Path], OUT] = None,
     overwrite: Annotated[bool, OVERWRITE] = False,
@@ -123,6 +124,7 @@ def run(
 def sweep(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG")],
     set_: Annotated[list[str], typer.Option("--set", help="KEY=V1,V2,... (repeatable)")],
+    iterations: Annotated[Optional[int], ITERATIONS] = None,
     seeds: Annotated[Optional[int], SEEDS] = None,
     out: Annotated[Optional[Path], OUT] = None,
     overwrite: Annotated[bool, OVERWRITE] = False,
@@ -137,7 +139,8 @@ def sweep(
         grid = _parse_sets(set_)
     except ConfigError as err:
         _fail(str(err))
-    _execute(config_path, grid, {}, seeds, out, progress, overwrite, block, debug)
+    overrides = {} if iterations is None else {"iterations": iterations}
+    _execute(config_path, grid, overrides, seeds, out, progress, overwrite, block, debug)
 
 
 @app.command()
