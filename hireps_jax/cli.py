@@ -7,6 +7,7 @@ from hireps_jax import _xla
 _xla.configure()
 
 import os  # noqa: E402
+import signal  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Annotated, Optional  # noqa: E402
@@ -25,6 +26,10 @@ BLOCK = typer.Option(min=1, help="(point, seed) pairs per compiled batch (defaul
 DEBUG = typer.Option(help="show the traceback of an error")
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def _fail(message: str, code: int = 2) -> None:
     typer.secho(f"error: {message}", fg="red", err=True)
     raise typer.Exit(code)
@@ -32,7 +37,7 @@ def _fail(message: str, code: int = 2) -> None:
 
 def _parse_sets(sets: list[str], single: bool = False) -> dict:
     """--set KEY=V1,V2,... as {key: [values]}, or {key: value} with `single`."""
-    from hireps_jax.experiment.config import ConfigError, parse_value
+    from hireps_jax.experiment.config import ConfigError, parse_value, parse_values
 
     parsed = {}
     for item in sets:
@@ -42,7 +47,7 @@ def _parse_sets(sets: list[str], single: bool = False) -> dict:
         if single:
             parsed[key.strip()] = parse_value(values.strip())
         else:
-            parsed[key.strip()] = [parse_value(v.strip()) for v in values.split(",")]
+            parsed[key.strip()] = parse_values(values.strip())
     return parsed
 
 
@@ -51,46 +56,49 @@ def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[in
              debug: bool):
     """Plan, run and plot; every expected failure is one line on stderr (exit 2),
     Ctrl-C keeps the finished chunks (exit 130)."""
-    import tomllib
-
-    import jax
-
-    from hireps_jax.experiment import config, plots, store, sweep as sweeps
-    from hireps_jax.experiment.runner import PhysicsError, ResourceError, SolverError, TaskError
-
-    expected = (config.ConfigError, SolverError, PhysicsError, TaskError, ResourceError,
-                store.RunFolderError, ValueError)
     try:
-        cfg = config.load(config_path, overrides)
-        for warning in config.warnings(cfg):
-            typer.secho(f"warning: {warning}", fg="yellow", err=True)
-        groups = sweeps.plan(cfg, sweep, source=str(config_path))
-        out = out or Path("runs") / cfg.name
-        base = tomllib.loads(config.read_text(config_path))
-        for key, value in overrides.items():
-            config.set_dotted(base, key, value)
-        if sweep:
-            base["sweep"] = sweep
-        _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base,
-                                   overwrite=overwrite, block=block,
-                                   say=lambda m: typer.echo(m, err=True))
-        png = plots.plot_runs([out])
+        import tomllib
+
+        import jax
+
+        from hireps_jax.experiment import config, plots, store, sweep as sweeps
+        from hireps_jax.experiment.runner import PhysicsError, ResourceError, SolverError, TaskError
+
+        expected = (config.ConfigError, SolverError, PhysicsError, TaskError, ResourceError,
+                    store.RunFolderError, ValueError, OSError)
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
+        try:
+            cfg = config.load(config_path, overrides)
+            for warning in config.warnings(cfg):
+                typer.secho(f"warning: {warning}", fg="yellow", err=True)
+            groups = sweeps.plan(cfg, sweep, source=str(config_path))
+            out = out or Path("runs") / cfg.name
+            base = tomllib.loads(config.read_text(config_path))
+            for key, value in overrides.items():
+                config.set_dotted(base, key, value)
+            if sweep:
+                base["sweep"] = sweep
+            _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base,
+                                       overwrite=overwrite, block=block,
+                                       say=lambda m: typer.echo(m, err=True))
+            png = plots.plot_runs([out])
+        except expected as err:
+            if debug:
+                raise
+            _fail(str(err))
+        except jax.errors.JaxRuntimeError as err:  # e.g. out of device memory, a physics time-out
+            if debug:
+                raise
+            lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+            _fail(f"the computation failed: {lines[0][:400] if lines else type(err).__name__}"
+                  " (--debug shows the traceback)")
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     except KeyboardInterrupt as stop:
-        message = stop.message if isinstance(stop, sweeps.Interrupted) else "interrupted"
-        typer.secho(message, fg="yellow", err=True)
+        typer.secho(getattr(stop, "message", "interrupted"), fg="yellow", err=True)
         sys.stderr.flush()
         sys.stdout.flush()
         os._exit(130)  # do not wait for the computation still running in the background
-    except expected as err:
-        if debug:
-            raise
-        _fail(str(err))
-    except jax.errors.JaxRuntimeError as err:  # e.g. out of device memory, a physics time-out
-        if debug:
-            raise
-        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-        _fail(f"the computation failed: {lines[0][:400] if lines else type(err).__name__}"
-              " (--debug shows the traceback)")
     typer.echo(f"wrote {out} ({record['invocations'][-1]['wall_time_s']:.1f} s, "
                f"{record['wall_time_s']:.1f} s in all); plot: {png}")
 
@@ -168,7 +176,12 @@ def tasks():
 
     for name, description in registry.list_tasks().items():
         params = ", ".join(registry.allowed_params(name)) or "-"
-        task = registry.make(name)
+        try:
+            task = registry.make(name)
+        except (registry.TaskParamError, TypeError, ValueError) as err:
+            typer.echo(f"{name:20s} {description}\n{'':20s} parameters: {params}\n"
+                       f"{'':20s} (cannot be built with its defaults: {err})")
+            continue
         kind = f"step task, {task.n_stages} stage(s)" if isinstance(task, StepTask) else "episodic"
         box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.action_low, task.action_high))
         typer.echo(f"{name:20s} {description}\n{'':20s} {kind}; parameters: {params}\n"

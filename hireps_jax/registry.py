@@ -44,7 +44,9 @@ class TaskParamError(TypeError):
 
 
 def register(name: str, factory: Callable[..., Any], description: str | None = None) -> None:
-    """Register `factory` (usually a task dataclass) under `name`."""
+    """Register `factory` (usually a task dataclass) under `name`. The entry-point
+    plugins load first, so a name they own cannot be taken over silently."""
+    load_plugins()
     if name in _REGISTRY and _REGISTRY[name][0] is not factory:
         raise ValueError(f"task {name!r} is already registered (by {_REGISTRY[name][0]!r})")
     _REGISTRY[name] = (factory, description or _description(factory))

@@ -105,6 +105,9 @@ def test_parse_value():
     assert config.parse_value("inf") == float("inf")
     assert config.parse_value("3") == 3
     assert config.parse_value("hard") == "hard"
+    assert config.parse_values("0.8,0.9") == [0.8, 0.9]
+    assert config.parse_values("[0, 1],[1.5, 0]") == [[0, 1], [1.5, 0]]  # commas inside lists
+    assert config.parse_values("soft,hard") == ["soft", "hard"]
 
 
 def test_sweep_groups_numeric_values_together(tmp_path):

@@ -46,6 +46,15 @@ def test_wrong_typed_and_unknown_parameters_name_the_field():
     assert registry.make("bimodal", sigma_r=[2, 1]).sigma_r == (2.0, 1.0)  # TOML lists, ints
 
 
+def test_a_builtin_name_cannot_be_taken_over():
+    """register() loads the plugins first: taking a built-in name fails at once
+    instead of knocking the built-in tasks registered after it out of the registry."""
+    before = set(registry.list_tasks())
+    with pytest.raises(ValueError, match="'pendulum' is already registered"):
+        registry.register("pendulum", object)
+    assert set(registry.list_tasks()) == before
+
+
 @pytest.fixture
 def user_package(tmp_path):
     """An installed-looking distribution `mytasks` with one episodic task, declared

@@ -174,7 +174,7 @@ def test_unwritable_output_names_the_file(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(store.os, "replace", full)
-    with pytest.raises(store.RunFolderError, match=r"cannot write .*run/config\.toml: No space left on device"):
+    with pytest.raises(store.RunFolderError, match=r"cannot write .*run/record\.json: No space left on device"):
         execute(tmp_path)
 
 

@@ -186,6 +186,15 @@ def set_dotted(raw: dict, key: str, value: Any, source="config") -> None:
     node[parts[-1]] = value
 
 
+def parse_values(text: str) -> list[Any]:
+    """A command-line list of values "V1,V2,..." (TOML values; commas inside
+    brackets or quotes belong to a value: "[0, 1],[1, 0]" is two lists)."""
+    try:
+        return tomllib.loads(f"v = [{text}]")["v"]
+    except tomllib.TOMLDecodeError:
+        return [parse_value(v.strip()) for v in text.split(",")]
+
+
 def parse_value(text: str) -> Any:
     """A command-line value as TOML (numbers, inf, booleans, strings, lists)."""
     try:

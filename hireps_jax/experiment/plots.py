@@ -10,11 +10,10 @@ when that file is missing.
 
 from __future__ import annotations
 
-import os
+import io
 import re
 import textwrap
 import tomllib
-import uuid
 from pathlib import Path
 from typing import NamedTuple
 
@@ -215,18 +214,15 @@ def _events(points: list[dict], unit: str) -> dict[str, float]:
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Atomically write `fig` as PNG to `path` (temp file in the same folder, then
-    os.replace); the file gets the usual permissions (0666 & ~umask)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp.png")
+    """Write `fig` as PNG to `path` with `store.atomic_write_bytes` (temp file in the
+    same folder, then rename; permissions 0666 & ~umask)."""
+    buf = io.BytesIO()
     try:
-        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
-        os.replace(tmp, path)
+        fig.savefig(buf, dpi=110, format="png", bbox_inches="tight")
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
-    return path
+    store.atomic_write_bytes(Path(path), buf.getvalue())
+    return Path(path)
 
 
 def learning_curves(points: list[dict], path: Path, title: str = "", metrics=None,

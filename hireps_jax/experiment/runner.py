@@ -182,12 +182,14 @@ class BatchedRun:
         return self._executables[key]
 
     def working_bytes(self, length: int) -> int:
-        """XLA's estimate of the memory one chunk call of one block needs."""
+        """XLA's estimate of the memory one chunk call of one block needs beyond its
+        input carry: temporaries and the metrics it returns."""
         exe = self.executable("chunk", jax.local_devices()[0], length)
         mem = exe.memory_analysis()
         if mem is None:
             return 0
-        return int(mem.temp_size_in_bytes + mem.output_size_in_bytes + mem.argument_size_in_bytes)
+        carry = self.carry_bytes()
+        return int(mem.temp_size_in_bytes + max(0, mem.output_size_in_bytes - carry))
 
     def init(self, seeds, hp, device) -> Carry:
         """The initial carry of one block; seeds (W,) and hp {k: (W,)} on `device`."""
@@ -265,6 +267,13 @@ def check_finite(metrics: dict, start: int, seeds, labels, task: str = "the task
                 f"task {task} returned a non-finite reward ({at}). Fix the task's reward "
                 "for these actions, or narrow its action box (actions are clipped to it)."
             )
+    if "reward_eval" in metrics and not np.isfinite(metrics["reward_eval"]).all():
+        finite = np.isfinite(np.asarray(metrics["reward_eval"]).reshape(shape + (-1,)))
+        p, s, t = _earliest(~finite.all(axis=-1))
+        raise TaskError(
+            f"sweep point {labels[p]!r}, seed {int(seeds[s])}, iteration {start + t}: task "
+            f"{task} returned a non-finite reward for the mean policy's evaluation."
+        )
     bad = ~np.isfinite(np.asarray(metrics["reward"]))
     for key in ("eta", "dual"):
         if key in metrics:
@@ -375,6 +384,10 @@ def run(
     seeds = np.asarray(seeds, np.int32).reshape(-1)
     if len(seeds) == 0:
         raise ValueError("run: no seeds given")
+    if chunk < 1 or (block is not None and block < 1):
+        raise ValueError(f"run: chunk and block must be at least 1 (got {chunk}, {block})")
+    if start and carry is None:
+        raise ValueError(f"run: start = {start} needs the carry saved at that iteration")
     blocks = _Blocks(seeds, hp, block or default_block())
     batched = compiled(experiment, blocks.width, tuple(sorted(hp)))
     length = min(chunk, iterations)  # one executable for every chunk, the last one too
@@ -437,26 +450,33 @@ def _prepare(batched, blocks, length, need_init, progress, desc):
     Ctrl-C works) and refuse a run that would not fit in memory."""
     devices = sorted(set(blocks.devices), key=lambda d: d.id)
     carry = batched.carry_bytes()
-    _check_memory(2 * blocks.n * carry, 0, blocks, carry, devices)
+    _check_memory(carry, 0, blocks, devices)
     jobs = [("init", d, 0) for d in devices if need_init]
     jobs += [("chunk", d, length) for d in devices if length]
     _in_thread(lambda: [batched.executable(*job) for job in jobs], progress, desc)
     if length:
-        _check_memory(2 * blocks.n * carry, batched.working_bytes(length), blocks, carry, devices)
+        _check_memory(carry, batched.working_bytes(length), blocks, devices)
 
 
-def _check_memory(resident, working, blocks, carry, devices):
-    per_device = resident / len(devices) + IN_FLIGHT * working
+def _check_memory(carry, working, blocks, devices):
+    """Peak per device: the carries of its blocks, old and new while a chunk runs,
+    plus XLA's temporaries and outputs of the calls in flight. Host devices share
+    the host's memory."""
+    shared = devices[0].platform == "cpu"
+    n_dev = 1 if shared else len(devices)
+    blocks_here = -(-blocks.n // (1 if shared else len(devices)))
+    in_flight = min(IN_FLIGHT * (len(devices) if shared else 1), blocks_here)
+    need = 2 * blocks_here * carry + in_flight * working
     available = _available_bytes(devices[0])
-    if available is None or per_device <= 0.9 * available:
+    if available is None or need <= 0.9 * available:
         return
     gib = 2.0**30
+    where = "the host" if shared else f"each of {n_dev} {devices[0].platform} device(s)"
     raise ResourceError(
-        f"the run needs about {per_device / gib:.1f} GiB per device ({blocks.n} block(s) of "
+        f"the run needs about {need / gib:.1f} GiB on {where} ({blocks.n} block(s) of "
         f"{blocks.width} (point, seed) pair(s): carry {carry / gib:.2f} GiB per block"
         + (f", {working / gib:.2f} GiB working memory per chunk call" if working else "")
-        + f"), more than 90 % of the {available / gib:.1f} GiB available on "
-        f"{devices[0].platform}. Lower "
+        + f"), more than 90 % of the {available / gib:.1f} GiB available. Lower "
         "samples_per_iteration, algorithm.reuse, algorithm.max_steps, chunk, or the number "
         "of seeds and sweep points."
     )
@@ -468,19 +488,34 @@ def _available_bytes(device) -> int | None:
         if "bytes_limit" in stats:
             return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
         return None
+    found = []
     try:
         for line in open("/proc/meminfo"):
             if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
+                found.append(int(line.split()[1]) * 1024)
     except OSError:
         pass
-    return None
+    try:  # a cgroup (container) limit below the host's memory
+        limit = open("/sys/fs/cgroup/memory.max").read().strip()
+        used = int(open("/sys/fs/cgroup/memory.current").read().strip())
+        if limit.isdigit():
+            found.append(int(limit) - used)
+    except (OSError, ValueError):
+        pass
+    return min(found) if found else None
 
 
 def _in_thread(fn, progress: bool, desc: str):
-    """fn() in a worker thread; the caller's thread shows the elapsed time."""
+    """fn() in a worker thread, under the caller's (thread-local) x64 and matmul
+    precision settings; the caller's thread shows the elapsed time."""
+    x64, precision = jax.config.jax_enable_x64, jax.config.jax_default_matmul_precision
+
+    def work():
+        with jax.enable_x64(x64), jax.default_matmul_precision(precision):
+            return fn()
+
     pool = concurrent.futures.ThreadPoolExecutor(1)
-    future = pool.submit(fn)
+    future = pool.submit(work)
     pool.shutdown(wait=False)  # an interrupt must not wait for the compiler
     what, tty = f"compiling {desc or 'the run'} …", sys.stderr.isatty()
     t0, shown = time.monotonic(), False

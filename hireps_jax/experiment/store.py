@@ -29,7 +29,10 @@ import jax
 import numpy as np
 
 # the packages whose versions can change a run's numbers (part of a group's identity)
-PACKAGES = ("jax", "jaxlib", "optax", "jaxopt", "evosax", "chex", "numpy", "scipy", "mujoco", "mujoco-mjx")
+PACKAGES = (
+    "jax", "jaxlib", "jax-cuda12-plugin", "jax-cuda12-pjrt", "jax-cuda13-plugin", "jax-cuda13-pjrt",
+    "optax", "jaxopt", "evosax", "chex", "numpy", "scipy", "mujoco", "mujoco-mjx",
+)
 
 
 class RunFolderError(RuntimeError):
@@ -37,7 +40,15 @@ class RunFolderError(RuntimeError):
 
 
 def _umask() -> int:
-    mask = os.umask(0)
+    """The process umask, read without changing it (another thread may be creating
+    files); os.umask's set-and-restore only where /proc does not say."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
     os.umask(mask)
     return mask
 
@@ -48,8 +59,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide results from the group
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o666 & ~_umask())  # mkstemp's 0600 would hide results
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -126,6 +137,15 @@ def load_checkpoint(path: Path, treedef, identity: dict):
     leaves = [data[f"carry_{i}"] for i in range(treedef.num_leaves)]
     metrics = {k[len("metric_"):]: v for k, v in data.items() if k.startswith("metric_")}
     return int(data["start"]), jax.tree.unflatten(treedef, leaves), metrics
+
+
+def checkpoint_start(path: Path) -> int:
+    """The iteration a checkpoint resumes at (0 if there is none)."""
+    try:
+        with np.load(path) as f:
+            return int(f["start"])
+    except (OSError, KeyError, ValueError):
+        return 0
 
 
 def canonical(obj) -> str:

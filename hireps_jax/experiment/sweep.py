@@ -7,8 +7,9 @@ iteration, algorithm, task) makes a new group, compiled once.
 
 A group's *identity* is everything that determines its numbers: the resolved
 config (all static values, the iterations), every point's label and
-hyperparameter values, the seeds, the block width, the device kind, float
-precision and the versions of the numerical packages. A run folder is reused or
+hyperparameter values, the seeds, the block width, the device kind (on a CPU
+the processor model), float and matmul precision, XLA_FLAGS and the versions of
+the numerical packages. A run folder is reused or
 resumed only when every group's identity equals the stored one; otherwise
 `execute` refuses with the differing keys (choose another folder, or
 overwrite). The chunk size is not part of it: it never changes the numbers.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import os
 import shutil
 import time
 from pathlib import Path
@@ -27,7 +29,7 @@ import jax
 import numpy as np
 
 from hireps_jax.experiment import build, config, store
-from hireps_jax.experiment.runner import compiled, default_block, init_carry, run
+from hireps_jax.experiment.runner import default_block, init_carry, run
 
 
 @dataclasses.dataclass
@@ -64,6 +66,7 @@ def plan(cfg: config.ExperimentConfig, sweep: dict[str, list[Any]] | None = None
 def identity(group: Group, seeds: int, block: int) -> dict:
     """What determines a group's numbers (compared before reuse or resume)."""
     device = jax.devices()[0]
+    kind = store.cpu_model() if device.platform == "cpu" else device.device_kind
     static = group.cfg.model_dump(exclude={"variants", "hyperparameters", "name", "description",
                                            "chunk", "seeds"})
     return store.jsonable({
@@ -71,8 +74,10 @@ def identity(group: Group, seeds: int, block: int) -> dict:
         "points": [{"label": p.label, "hp": p.hp} for p in group.points],
         "seeds": list(range(seeds)),
         "block": block,
-        "device": f"{device.platform} {device.device_kind}",
+        "device": f"{device.platform} {kind}",
         "x64": bool(jax.config.jax_enable_x64),
+        "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "versions": store.package_versions(),
     })
 
@@ -108,7 +113,7 @@ def execute(
     block = block or default_block()
     ids = [identity(g, seeds, block) for g in groups]
     record = {**store.environment_record(), "seeds": seeds, "block": block, "status": "running",
-              "groups": [], "wall_time_s": 0.0, "invocations": []}
+              "groups": [], "invocations": []}
     for i, (group, ident) in enumerate(zip(groups, ids)):
         record["groups"].append({"dir": f"group_{i:03d}", "status": "pending",
                                  "points": [{"label": p.label, "hp": p.hp} for p in group.points],
@@ -117,10 +122,7 @@ def execute(
         out = Path(out)
         previous = _claim(out, ids, overwrite)
         if previous is not None:
-            record["wall_time_s"] = float(previous.get("wall_time_s", 0.0))
             record["invocations"] = previous.get("invocations", [])
-        if base is not None:
-            store.write_toml(out / "config.toml", base)
     t0 = time.time()
     record["invocations"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                   "commit": record["commit"]})
@@ -132,18 +134,21 @@ def execute(
         if out is not None:
             store.write_json(out / "record.json", store.jsonable(record))
 
-    save("running")
+    save("running")  # the record first: a folder with it is recognisably a run folder
+    if out is not None and base is not None:
+        store.write_toml(out / "config.toml", base)
     results = []
     try:
         for i, group in enumerate(groups):
             gdir = out / f"group_{i:03d}" if out is not None else None
             where = f"group {i + 1}/{len(groups)}"
             results.append(_run_group(group, ids[i], seeds, block, gdir, progress, where, say,
-                                      record["groups"][i]))
+                                      record["groups"][i], lambda: save("running")))
     except KeyboardInterrupt:
         running = next((g for g in record["groups"] if g["status"] == "running"), None)
-        done = running.get("iterations_done", 0) if running else 0
-        at = f"iteration {done} of {running['dir']}" if running else "start-up"
+        if running is not None and out is not None:  # what is on disk, whenever Ctrl-C came
+            running["iterations_done"] = store.checkpoint_start(out / running["dir"] / "checkpoint.npz")
+        at = f"iteration {running['iterations_done']} of {running['dir']}" if running else "start-up"
         save("interrupted", interrupted_at=at)
         raise Interrupted(f"interrupted at {at}; rerun the same command to resume") from None
     except Exception as err:
@@ -160,14 +165,11 @@ def _claim(out: Path, ids: list[dict], overwrite: bool) -> dict | None:
     if not out.exists() or not any(out.iterdir()):
         return None
     record_path = out / "record.json"
-    if not record_path.exists():
-        if overwrite:
-            raise store.RunFolderError(
-                f"{out} is not empty and not a run folder (no record.json); --overwrite only "
-                "replaces run folders: choose another --out"
-            )
+    only_run_files = all(_is_run_file(x) for x in out.iterdir())
+    if not record_path.exists() and not (only_run_files and not _has_results(out)):
         raise store.RunFolderError(
             f"{out} is not empty and not a run folder (no record.json); choose another --out"
+            + (" (--overwrite only replaces run folders)" if overwrite else "")
         )
     if overwrite or not _has_results(out):  # nothing computed there yet: nothing to lose
         _clear(out)
@@ -200,8 +202,17 @@ def _run_differences(stored: list, now: list[dict]) -> list[str]:
     return out
 
 
+RUN_FILES = ("record.json", "config.toml", "learning_curves.png")
+
+
 def _has_results(out: Path) -> bool:
     return any(out.glob("group_*/metrics.npz")) or any(out.glob("group_*/checkpoint.npz"))
+
+
+def _is_run_file(path: Path) -> bool:
+    name = path.name.lstrip(".")  # temporary files of an interrupted write start with "."
+    return (path.is_dir() and path.name.startswith("group_")) or any(
+        name == f or name.startswith(f + ".") for f in RUN_FILES)
 
 
 def _clear(out: Path) -> None:
@@ -209,12 +220,12 @@ def _clear(out: Path) -> None:
     for path in out.iterdir():
         if path.is_dir() and path.name.startswith("group_"):
             shutil.rmtree(path)
-        elif path.name in ("record.json", "config.toml", "learning_curves.png"):
+        elif _is_run_file(path):
             path.unlink()
 
 
 def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | None,
-               progress: bool, where: str, say, status: dict):
+               progress: bool, where: str, say, status: dict, save_record: Callable[[], None]):
     cfg = group.cfg
     seed_ids = np.arange(seeds)
     hp = {k: np.asarray([p.hp[k] for p in group.points], np.float32) for k in group.points[0].hp}
@@ -225,14 +236,13 @@ def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | N
         if progress:
             say(f"{name} [{', '.join(labels)}] complete, reused")
         status.update(status="complete", iterations_done=cfg.iterations)
+        (gdir / "checkpoint.npz").unlink(missing_ok=True)  # left by a kill after the last write
         return store.read_npz(gdir / "metrics.npz")
     carry, start, done = None, 0, {}
     ckpt = gdir / "checkpoint.npz" if gdir is not None else None
     if ckpt is not None and ckpt.exists():
-        template = jax.eval_shape(jax.vmap(jax.vmap(lambda s, h: init_carry(exp.task, exp.learner, s, h),
-                                                    (0, None)), (None, 0)),
-                                  seed_ids.astype(np.int32), hp)
-        start, carry, done = store.load_checkpoint(ckpt, jax.tree.structure(template), ident)
+        one = jax.eval_shape(lambda: init_carry(exp.task, exp.learner, 0, group.points[0].hp))
+        start, carry, done = store.load_checkpoint(ckpt, jax.tree.structure(one), ident)
     if gdir is not None:
         store.write_toml(gdir / "config.toml", cfg.model_dump(exclude={"variants"}))
         store.write_json(gdir / "identity.json", ident)
@@ -243,9 +253,10 @@ def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | N
             f"{len(labels)} point(s) × {seeds} seeds × {cfg.iterations} iterations")
 
     def checkpoint(t, carry_, metrics):
-        status["iterations_done"] = t
         if ckpt is not None:
             store.save_checkpoint(ckpt, t, carry_, _join(done, metrics), ident)
+        status["iterations_done"] = t  # only once the checkpoint holds it
+        save_record()
 
     metrics, _ = run(
         exp, seed_ids, hp, cfg.iterations, cfg.chunk, labels=labels, carry=carry,
@@ -267,4 +278,4 @@ def _join(done: dict, new: dict) -> dict:
     return {k: np.concatenate([done[k], new[k]], axis=2) for k in new}
 
 
-__all__ = ["Group", "Interrupted", "Point", "execute", "identity", "plan", "compiled"]
+__all__ = ["Group", "Interrupted", "Point", "execute", "identity", "plan"]
