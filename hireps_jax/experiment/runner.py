@@ -127,7 +127,11 @@ def scan_iterations(experiment, carry: Carry, hp, start, end, length: int):
 def default_block(platform: str | None = None) -> int:
     """(Sweep point, seed) pairs per compiled batch: 1 on a CPU (vmapping seeds
     does not pay there: every seed's dual solve would run as long as the slowest
-    one's), 256 on an accelerator."""
+    one's), 256 on an accelerator, where a block's time is set by the latency of
+    the solver's loop iterations more than by its width (H100, docs/bench/
+    gpu_blocks_*_h100.json: puddle world, 100 seeds 0.96x of one vmapped block,
+    10,000 seeds 0.04x, so large sweeps want a larger --block; width 4096 made
+    pendulum-inf at 10 seeds 0.13x)."""
     platform = platform or jax.default_backend()
     return 1 if platform == "cpu" else 256
 
