@@ -275,7 +275,87 @@ def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
     return (x[:k], x[k : 2 * k], x[2 * k :].reshape(k, dv)), state.iter_num, state.error < ACCEPT * tol
 
 
-MINIMISERS = {"optax": _minimise_optax, "lbfgsb": _minimise_lbfgsb}
+NEWTON_STEPS = 20  # fixed trip count: every problem of a batch costs the same
+LINE_SEARCH = 10  # step sizes 1, 1/2, ..., 2^-9, all evaluated, the best taken
+LOG_XI_MIN = -20.0  # ξ = e^-20 ≈ 0: the entropy term is off for the weights
+
+
+def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
+    """Damped Newton of value(η (K,), ξ (K,), θ (K, dv)) over x = (log η, log ξ, θ)
+    with a fixed trip count (`NEWTON_STEPS`; `maxiter` is not used).
+
+    Each step: gradient and Hessian by autodiff; coordinates at a bound of
+    log η ∈ [-LOG_BOUND, LOG_BOUND] or log ξ ∈ [LOG_XI_MIN, log ξ_max] whose gradient
+    points outwards are held (projected Newton; ξ where `on` is False always);
+    the direction solves the free block with the eigenvalues' absolute values,
+    floored (a descent direction also where the Hessian in log η is
+    indefinite); then all LINE_SEARCH step sizes are tried and the lowest value
+    kept (none lower: the full step if the value stays within rounding and the
+    projected gradient shrinks, as near the minimum in float32; else stay). A vmapped batch runs exactly the same work per
+    problem. Converged: the projected gradient in (η, ξ, θ) is below ACCEPT·tol,
+    the same test as the other minimisers. Returns ((η, ξ, θ), steps, converged).
+    """
+    k = stages
+    n = 2 * k + k * dv
+    lower = jnp.concatenate([jnp.full((k,), -LOG_BOUND), jnp.full((k,), LOG_XI_MIN),
+                             jnp.full((k * dv,), -jnp.inf)]).astype(dtype)
+    upper = jnp.concatenate([jnp.full((k,), LOG_BOUND), jnp.full((k,), jnp.log(XI_MAX)),
+                             jnp.full((k * dv,), jnp.inf)]).astype(dtype)
+    frozen = jnp.concatenate([jnp.zeros((k,), bool), ~on, jnp.zeros((k * dv,), bool)])
+
+    def unpack(x):
+        xi = jnp.where(on, jnp.exp(x[k : 2 * k]), 0.0)
+        return jnp.exp(x[:k]), xi, x[2 * k :].reshape(k, dv)
+
+    def f(x):
+        return value(*unpack(x))
+
+    def free_of(x, grad):
+        at_low = (x <= lower) & (grad > 0)
+        at_high = (x >= upper) & (grad < 0)
+        return ~(at_low | at_high | frozen)
+
+    def step(_, x):
+        fx, grad = jax.value_and_grad(f)(x)
+        hess = jax.hessian(f)(x)
+        free = free_of(x, grad)
+        both = free[:, None] & free[None, :]
+        h = jnp.where(both, hess, jnp.eye(n, dtype=dtype))
+        g = jnp.where(free, grad, 0.0)
+        lam, vec = jnp.linalg.eigh(0.5 * (h + h.T))
+        lam = jnp.maximum(jnp.abs(lam), 1e-6 * jnp.max(jnp.abs(lam)) + 1e-12)
+        d = -(vec @ ((vec.T @ g) / lam))
+        alphas = 0.5 ** jnp.arange(LINE_SEARCH, dtype=dtype)
+        trials = jnp.clip(x[None, :] + alphas[:, None] * d[None, :], lower, upper)
+        values = jax.vmap(f)(trials)
+        values = jnp.where(jnp.isfinite(values), values, jnp.inf)
+        best = jnp.argmin(values)
+        ok = jnp.isfinite(fx) & (values[best] < fx) & jnp.all(jnp.isfinite(d))
+        # near the minimum float32 cannot see the decrease: take the full step if the
+        # value does not rise beyond rounding and the gradient shrinks
+        full = trials[0]
+        g_full = jax.grad(f)(full)
+        g_full = jnp.where(free_of(full, g_full), g_full, 0.0)
+        flat = values[0] <= fx + 1e-6 * (1.0 + jnp.abs(fx))
+        closer = flat & (jnp.sum(g_full**2) < jnp.sum(g**2)) & jnp.all(jnp.isfinite(d))
+        return jnp.where(ok, trials[best], jnp.where(closer, full, x))
+
+    def raw_error(x):
+        grad = jax.grad(f)(x)
+        grad = jnp.where(free_of(x, grad), grad, 0.0)
+        eta, xi, _ = unpack(x)
+        # chain rule back to (η, ξ, θ): ∂g/∂η = (∂g/∂log η) / η, likewise ξ
+        g_eta, g_xi = grad[:k] / eta, grad[k : 2 * k] / jnp.maximum(xi, 1e-30)
+        g_xi = jnp.where(on & (x[k : 2 * k] > LOG_XI_MIN), g_xi, 0.0)
+        return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(g_xi**2) + jnp.sum(grad[2 * k :] ** 2))
+
+    x0 = jnp.zeros((n,), dtype)  # η = 1, ξ = 1 (where on), θ = 0
+    x = jax.lax.fori_loop(0, NEWTON_STEPS, step, x0)
+    err = raw_error(x)
+    return unpack(x), jnp.int32(NEWTON_STEPS), jnp.isfinite(err) & (err < ACCEPT * tol)
+
+
+MINIMISERS = {"optax": _minimise_optax, "lbfgsb": _minimise_lbfgsb, "newton": _minimise_newton}
 
 
 def _solve_raw(name: str, problem: DualProblem, maxiter, tol, l2=0.0):
@@ -300,7 +380,11 @@ def _solve_lbfgsb(problem, maxiter, tol, l2=0.0):
     return _solve_raw("lbfgsb", problem, maxiter, tol, l2)
 
 
-SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb}
+def _solve_newton(problem, maxiter, tol, l2=0.0):
+    return _solve_raw("newton", problem, maxiter, tol, l2)
+
+
+SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb, "newton": _solve_newton}
 
 
 def _bisection_fallback(problem: DualProblem, theta):
@@ -334,7 +418,9 @@ def solve(
     returns sample by sample); a small ridge keeps the minimum interior.
 
     `solver` is static: "optax" (optax.lbfgs on log η and a logistic ξ; the
-    default) or "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ);
+    default), "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ) or "newton" (damped
+    projected Newton on log η, log ξ, θ with a fixed trip count, so a vmapped
+    batch never waits for its slowest problem; `_minimise_newton`);
     docs/DUAL_SOLVERS.md compares them (scripts/compare_dual_solvers.py).
 
     The entropy bound can be infeasible within the KL bound (options that

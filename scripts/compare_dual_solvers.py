@@ -66,7 +66,7 @@ MAX_OPTIONS = 5
 SCALES = (1e-3, 1e-1, 1.0, 1e2, 1e4)
 FAMILIES = ("reps", "separated", "overlap")
 VALUE_DIMS = (0, 3)
-VARIANTS = ("solve/lbfgsb", "solve/optax", "raw/lbfgsb", "raw/optax")
+VARIANTS = ("solve/lbfgsb", "solve/optax", "solve/newton", "raw/lbfgsb", "raw/optax", "raw/newton")
 TOL_KL = 1e-3
 TOL_ENT = 1e-3
 
@@ -179,7 +179,7 @@ COMPILE_SECONDS: dict = {}
 
 
 def _key(variant: str, entropy: bool, problem: dual.DualProblem):
-    return variant, entropy, tuple(x.shape for x in problem)
+    return variant, entropy, tuple(None if x is None else x.shape for x in problem)
 
 
 def compile_all(jobs, workers: int) -> float:

@@ -22,7 +22,7 @@ from hireps_jax import dual
 jit0 = functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
 
 N, O, DV = 20, 3, 2  # samples, options, value features: one shape, one compile per solver
-SOLVERS = ("lbfgsb", "optax")
+SOLVERS = ("lbfgsb", "optax", "newton")
 TOL = 1e-3  # constraint / dual-value tolerance for the float32 solver
 
 
@@ -359,5 +359,5 @@ def test_infeasible_entropy_bound_is_raised_to_what_the_kl_bound_allows(name):
 
 
 def test_unknown_solver_names_the_allowed_ones():
-    with pytest.raises(ValueError, match="lbfgsb.*optax|optax.*lbfgsb"):
-        dual.solve(to_jax(make_problem(0)), solver="newton")
+    with pytest.raises(ValueError, match=r"'bfgs'; allowed: \['lbfgsb', 'newton', 'optax'\]"):
+        dual.solve(to_jax(make_problem(0)), solver="bfgs")

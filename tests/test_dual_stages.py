@@ -121,10 +121,12 @@ def test_one_stage_equals_episodic_dual():
                                np.exp(np.asarray(sol_e.log_weights)), atol=2e-3)
 
 
+@pytest.mark.parametrize("solver", ["optax", "newton"])
 @pytest.mark.parametrize("kappa", [np.inf, 0.45])
-def test_staged_solution_meets_every_stage_bound(kappa):
+def test_staged_solution_meets_every_stage_bound(kappa, solver):
     problem = stage_problem(4, kappa=kappa)
-    sol = jit0(functools.partial(dual_stages.solve, entropy=bool(np.isfinite(kappa))))(problem)
+    sol = jit0(functools.partial(dual_stages.solve, entropy=bool(np.isfinite(kappa)),
+                                 solver=solver))(problem)
     assert bool(sol.converged)
     assert not bool(np.any(sol.entropy_fallback))
     kl = np.asarray(sol.kl)
@@ -187,10 +189,11 @@ def test_infinite_gradient_matches_finite_differences():
         np.testing.assert_allclose(np.asarray(g_theta), w @ np.asarray(problem.phi_next - problem.phi), atol=1e-9)
 
 
+@pytest.mark.parametrize("solver", ["optax", "newton"])
 @pytest.mark.parametrize("kappa", [np.inf, 0.45])
-def test_infinite_weights_meet_the_kl_bound_and_stationarity(kappa):
+def test_infinite_weights_meet_the_kl_bound_and_stationarity(kappa, solver):
     problem = infinite_problem(1, kappa=kappa)
-    sol = jit0(functools.partial(dual.solve, entropy=bool(np.isfinite(kappa))))(problem)
+    sol = jit0(functools.partial(dual.solve, entropy=bool(np.isfinite(kappa)), solver=solver))(problem)
     assert bool(sol.converged) and not bool(sol.entropy_fallback)
     assert float(sol.kl) <= 0.5 + TOL and abs(float(sol.kl) - 0.5) <= 5 * TOL
     w = np.exp(np.asarray(sol.log_weights)).sum(1)

@@ -52,7 +52,9 @@ class AlgorithmConfig(_Strict):
     min_samples_per_option: int = Field(0, ge=0)
     cov_prior: float = Field(1.0, ge=0.0)
     cov_floor: float = Field(1e-8, ge=0.0)
-    solver: Literal["optax", "lbfgsb"] = "optax"
+    solver: Literal["optax", "lbfgsb", "newton"] = Field(
+        "optax", description="dual minimiser: optax L-BFGS, jaxopt L-BFGS-B, or fixed-step Newton"
+    )
     solver_maxiter: int = Field(200, ge=1)
     value_features: list[dict[str, Any]] = Field(default_factory=list)
     gating_features: list[dict[str, Any]] = Field(default_factory=lambda: [{"type": "constant"}])
