@@ -94,7 +94,7 @@ def test_too_few_samples(tmp_path):
 
 
 def test_bad_override_in_variant(tmp_path):
-    text = BASE + '\n[variants.bad]\n"algorithm.solver" = "newton"\n'
+    text = BASE + '\n[variants.bad]\n"algorithm.solver" = "bfgs"\n'
     cfg = config.load(write(tmp_path, text))
     with pytest.raises(config.ConfigError, match=r"variants.bad.*algorithm.solver"):
         config.variants(cfg)
