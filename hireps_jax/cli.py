@@ -51,11 +51,21 @@ def _parse_sets(sets: list[str], single: bool = False) -> dict:
     return parsed
 
 
-def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[int],
-             out: Optional[Path], progress: bool, overwrite: bool, block: Optional[int],
-             debug: bool):
-    """Plan, run and plot; every expected failure is one line on stderr (exit 2),
-    Ctrl-C keeps the finished chunks (exit 130)."""
+def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optional[int],
+             seeds: Optional[int], out: Optional[Path], progress: bool, overwrite: bool,
+             block: Optional[int], debug: bool):
+    """Plan, run and plot; `sets` are --set items, a grid of values (sweep) or single
+    overrides (run). Every expected failure is one line on stderr (exit 2), Ctrl-C
+    keeps the finished chunks (exit 130)."""
+    from hireps_jax.experiment.config import ConfigError
+
+    try:
+        parsed = _parse_sets(sets, single=not grid)
+    except ConfigError as err:
+        _fail(str(err))
+    sweep, overrides = (parsed, {}) if grid else ({}, parsed)
+    if iterations is not None:
+        overrides["iterations"] = iterations
     try:
         import tomllib
 
@@ -69,9 +79,9 @@ def _execute(config_path: Path, sweep: dict, overrides: dict, seeds: Optional[in
         previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
         try:
             cfg = config.load(config_path, overrides)
-            for warning in config.warnings(cfg):
-                typer.secho(f"warning: {warning}", fg="yellow", err=True)
             groups = sweeps.plan(cfg, sweep, source=str(config_path))
+            for warning in config.warnings({p.label: p.cfg for g in groups for p in g.points}):
+                typer.secho(f"warning: {warning}", fg="yellow", err=True)
             out = out or Path("runs") / cfg.name
             base = tomllib.loads(config.read_text(config_path))
             for key, value in overrides.items():
@@ -117,15 +127,8 @@ def run(
     debug: Annotated[bool, DEBUG] = False,
 ):
     """Run an experiment (all its variants), every seed of a group in one compiled program."""
-    from hireps_jax.experiment.config import ConfigError
-
-    try:
-        overrides = _parse_sets(set_ or [], single=True)
-    except ConfigError as err:
-        _fail(str(err))
-    if iterations is not None:
-        overrides["iterations"] = iterations
-    _execute(config_path, {}, overrides, seeds, out, progress, overwrite, block, debug)
+    _execute(config_path, set_ or [], False, iterations, seeds, out, progress, overwrite, block,
+             debug)
 
 
 @app.command()
@@ -141,14 +144,7 @@ def sweep(
     debug: Annotated[bool, DEBUG] = False,
 ):
     """Run a grid: numeric hyperparameters are batched, other keys compile once per value."""
-    from hireps_jax.experiment.config import ConfigError
-
-    try:
-        grid = _parse_sets(set_)
-    except ConfigError as err:
-        _fail(str(err))
-    overrides = {} if iterations is None else {"iterations": iterations}
-    _execute(config_path, grid, overrides, seeds, out, progress, overwrite, block, debug)
+    _execute(config_path, set_, True, iterations, seeds, out, progress, overwrite, block, debug)
 
 
 @app.command()

@@ -138,13 +138,14 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Experimen
     return validate(raw, overrides, source=str(path))
 
 
-def warnings(cfg: ExperimentConfig) -> list[str]:
-    """Settings that are valid but probably not what was meant."""
+def warnings(points: dict[str, ExperimentConfig]) -> list[str]:
+    """Settings of the planned points (label → resolved config) that are valid but
+    probably not what was meant."""
     out = []
-    for label, vcfg in variants(cfg).items():
-        kappa = vcfg.hyperparameters.kappa
-        if vcfg.algorithm.entropy == "relative" and vcfg.algorithm.name == "hireps" and 1 < kappa < math.inf:
-            where = f" (variant {label!r})" if cfg.variants else ""
+    for label, pcfg in points.items():
+        kappa = pcfg.hyperparameters.kappa
+        if pcfg.algorithm.entropy == "relative" and pcfg.algorithm.name == "hireps" and 1 < kappa < math.inf:
+            where = f" (point {label!r})" if len(points) > 1 else ""
             out.append(
                 f"hyperparameters.kappa = {kappa:g}{where} with algorithm.entropy = \"relative\": "
                 "κ̃ = κ E[H(p(o|s,a))] (eq. 2.10) then lets the responsibility entropy grow past its "

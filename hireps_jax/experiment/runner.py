@@ -155,8 +155,15 @@ class BatchedRun:
             jax.vmap(exp.chunk, in_axes=(0, 0, None, None, None)), static_argnums=4
         )
         self._executables: dict = {}
+        self._spec_cache: dict = {}
 
     def _specs(self, device):
+        """Abstract (seeds, hp, carry) of one block on `device` (init traced once)."""
+        if device not in self._spec_cache:
+            self._spec_cache[device] = self._abstract(device)
+        return self._spec_cache[device]
+
+    def _abstract(self, device):
         sharding = jax.sharding.SingleDeviceSharding(device)
         seeds = jax.ShapeDtypeStruct((self.block,), jnp.int32, sharding=sharding)
         hp = {k: jax.ShapeDtypeStruct((self.block,), jnp.float32, sharding=sharding)
@@ -310,7 +317,8 @@ class _Blocks:
     width: int
 
     def __post_init__(self):
-        self.points, self.n_seeds = len(next(iter(self.hp.values()))) if self.hp else 1, len(self.seeds)
+        self.points = len(next(iter(self.hp.values()))) if self.hp else 1
+        self.n_seeds = len(self.seeds)
         pairs = self.points * self.n_seeds
         self.n = -(-pairs // self.width)
         self.index = np.minimum(np.arange(self.n * self.width), pairs - 1).reshape(self.n, self.width)

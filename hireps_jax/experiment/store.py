@@ -230,10 +230,7 @@ def cpu_model() -> str:
 def load_run(run_dir: Path) -> list[dict]:
     """The points of a finished run: [{label, group, hp, metrics (S, T, ...)}]."""
     run_dir = Path(run_dir)
-    record_path = run_dir / "record.json"
-    if not record_path.exists():
-        raise FileNotFoundError(f"{run_dir}: no record.json; is this a run folder?")
-    record = json.loads(record_path.read_text())
+    record = load_run_record(run_dir)
     points = []
     for group in record["groups"]:
         path = run_dir / group["dir"] / "metrics.npz"
@@ -256,4 +253,7 @@ def _drop_none(obj):
 
 
 def load_run_record(run_dir: Path) -> dict:
-    return json.loads((Path(run_dir) / "record.json").read_text())
+    path = Path(run_dir) / "record.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir}: no record.json; is this a run folder?")
+    return json.loads(path.read_text())

@@ -43,6 +43,7 @@ class Point:
 class Group:
     cfg: config.ExperimentConfig
     points: list[Point]
+    experiment: Any  # built once for the group: its points differ only in traced values
 
 
 def plan(cfg: config.ExperimentConfig, sweep: dict[str, list[Any]] | None = None, source="config"):
@@ -56,10 +57,11 @@ def plan(cfg: config.ExperimentConfig, sweep: dict[str, list[Any]] | None = None
             pcfg = config.validate(base, overrides, source=source)
             suffix = " ".join(f"{k.split('.')[-1]}={v}" for k, v in overrides.items())
             label = f"{vlabel} {suffix}".strip() if cfg.variants or not suffix else suffix
-            exp = build.experiment(pcfg)
-            point = Point(label, pcfg, build.hyperparameters(pcfg, exp.learner))
             key = pcfg.static_key()
-            groups.setdefault(key, Group(pcfg, [])).points.append(point)
+            if key not in groups:
+                groups[key] = Group(pcfg, [], build.experiment(pcfg))
+            group = groups[key]
+            group.points.append(Point(label, pcfg, build.hyperparameters(pcfg, group.experiment.learner)))
     return list(groups.values())
 
 
@@ -230,7 +232,7 @@ def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | N
     seed_ids = np.arange(seeds)
     hp = {k: np.asarray([p.hp[k] for p in group.points], np.float32) for k in group.points[0].hp}
     labels = [p.label for p in group.points]
-    exp = build.experiment(cfg)
+    exp = group.experiment
     name = gdir.name if gdir is not None else where
     if gdir is not None and (gdir / "metrics.npz").exists():
         if progress:
