@@ -277,35 +277,37 @@ def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
 
 NEWTON_STEPS = 20  # fixed trip count: every problem of a batch costs the same
 LINE_SEARCH = 10  # step sizes 1, 1/2, ..., 2^-9, all evaluated, the best taken
-LOG_XI_MIN = -20.0  # ξ = e^-20 ≈ 0: the entropy term is off for the weights
 
 
 def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
-    """Damped Newton of value(η (K,), ξ (K,), θ (K, dv)) over x = (log η, log ξ, θ)
+    """Damped projected Newton of value(η (K,), ξ (K,), θ (K, dv)) over
+    x = (log η, ξ, θ) in the box log η ∈ [-LOG_BOUND, LOG_BOUND], ξ ∈ [0, ξ_max],
     with a fixed trip count (`NEWTON_STEPS`; `maxiter` is not used).
 
-    Each step: gradient and Hessian by autodiff; coordinates at a bound of
-    log η ∈ [-LOG_BOUND, LOG_BOUND] or log ξ ∈ [LOG_XI_MIN, log ξ_max] whose gradient
-    points outwards are held (projected Newton; ξ where `on` is False always);
-    the direction solves the free block with the eigenvalues' absolute values,
+    Each step: gradient and Hessian by autodiff; coordinates at a bound whose
+    gradient points outwards are held (ξ where `on` is False always); the
+    direction solves the free block with the eigenvalues' absolute values,
     floored (a descent direction also where the Hessian in log η is
-    indefinite); then all LINE_SEARCH step sizes are tried and the lowest value
-    kept (none lower: the full step if the value stays within rounding and the
-    projected gradient shrinks, as near the minimum in float32; else stay). A vmapped batch runs exactly the same work per
-    problem. Converged: the projected gradient in (η, ξ, θ) is below ACCEPT·tol,
-    the same test as the other minimisers. Returns ((η, ξ, θ), steps, converged).
+    indefinite); then all LINE_SEARCH step sizes along the projected path are
+    tried and the lowest value kept (none lower: the full step if the value
+    stays within rounding and the projected gradient shrinks, as near the
+    minimum in float32; else stay). ξ starts at 0 and is linear, so an inactive
+    entropy bound is held at ξ = 0 exactly and an active one converges
+    quadratically (a log ξ would creep towards 0 by one unit per step). A
+    vmapped batch runs exactly the same work per problem. Converged: the
+    projected gradient in (η, ξ, θ) is below ACCEPT·tol, the same test as the
+    other minimisers. Returns ((η, ξ, θ), steps, converged).
     """
     k = stages
     n = 2 * k + k * dv
-    lower = jnp.concatenate([jnp.full((k,), -LOG_BOUND), jnp.full((k,), LOG_XI_MIN),
+    lower = jnp.concatenate([jnp.full((k,), -LOG_BOUND), jnp.zeros((k,)),
                              jnp.full((k * dv,), -jnp.inf)]).astype(dtype)
-    upper = jnp.concatenate([jnp.full((k,), LOG_BOUND), jnp.full((k,), jnp.log(XI_MAX)),
+    upper = jnp.concatenate([jnp.full((k,), LOG_BOUND), jnp.full((k,), XI_MAX),
                              jnp.full((k * dv,), jnp.inf)]).astype(dtype)
     frozen = jnp.concatenate([jnp.zeros((k,), bool), ~on, jnp.zeros((k * dv,), bool)])
 
     def unpack(x):
-        xi = jnp.where(on, jnp.exp(x[k : 2 * k]), 0.0)
-        return jnp.exp(x[:k]), xi, x[2 * k :].reshape(k, dv)
+        return jnp.exp(x[:k]), jnp.where(on, x[k : 2 * k], 0.0), x[2 * k :].reshape(k, dv)
 
     def f(x):
         return value(*unpack(x))
@@ -343,13 +345,10 @@ def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
     def raw_error(x):
         grad = jax.grad(f)(x)
         grad = jnp.where(free_of(x, grad), grad, 0.0)
-        eta, xi, _ = unpack(x)
-        # chain rule back to (η, ξ, θ): ∂g/∂η = (∂g/∂log η) / η, likewise ξ
-        g_eta, g_xi = grad[:k] / eta, grad[k : 2 * k] / jnp.maximum(xi, 1e-30)
-        g_xi = jnp.where(on & (x[k : 2 * k] > LOG_XI_MIN), g_xi, 0.0)
-        return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(g_xi**2) + jnp.sum(grad[2 * k :] ** 2))
+        g_eta = grad[:k] / jnp.exp(x[:k])  # ∂g/∂η = (∂g/∂log η) / η
+        return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(grad[k:] ** 2))
 
-    x0 = jnp.zeros((n,), dtype)  # η = 1, ξ = 1 (where on), θ = 0
+    x0 = jnp.zeros((n,), dtype)  # η = 1, ξ = 0, θ = 0
     x = jax.lax.fori_loop(0, NEWTON_STEPS, step, x0)
     err = raw_error(x)
     return unpack(x), jnp.int32(NEWTON_STEPS), jnp.isfinite(err) & (err < ACCEPT * tol)
@@ -394,11 +393,12 @@ def _bisection_fallback(problem: DualProblem, theta):
     return jnp.exp(log_eta), jnp.zeros_like(theta), kl <= problem.epsilon + 1e-3
 
 
-def _kl_only_met(problem: DualProblem, eta, theta, l2):
-    """The optimality conditions of the entropy-free dual hold at (η, θ)."""
-    _, kl, ent, _ = measures(problem, eta, 0.0, theta)
-    grad_theta = jax.grad(dual_value, argnums=3)(problem, eta, 0.0, theta) + l2 * theta
-    return _constraints_met(problem, kl, ent, eta, 0.0) & _matched(grad_theta, problem.phi, problem.mask)
+def _optimal(problem: DualProblem, eta, xi, theta, l2):
+    """The optimality conditions of the dual hold at (η, ξ, θ) (`_constraints_met`,
+    `_matched`): a solution, whatever the minimiser's own stopping test said."""
+    _, kl, ent, _ = measures(problem, eta, xi, theta)
+    grad_theta = jax.grad(dual_value, argnums=3)(problem, eta, xi, theta) + l2 * theta
+    return _constraints_met(problem, kl, ent, eta, xi) & _matched(grad_theta, problem.phi, problem.mask)
 
 
 def solve(
@@ -457,6 +457,7 @@ def solve(
         iterations, converged = jnp.int32(BISECTION_STEPS), kl0 <= std_problem.epsilon + 1e-3
     else:
         (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol, l2)
+        converged = converged | _optimal(std_problem, eta, xi, theta, l2)
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
     if entropy or problem.phi.shape[1] > 0:
@@ -469,7 +470,7 @@ def solve(
             (eta0, _, theta0), it0, conv0 = run(kl_only, maxiter, tol, l2)
             iterations = iterations + jnp.where(fallback, it0, 0)
             # ... and if that fails too, the bisection weights below
-            conv0 = conv0 | _kl_only_met(kl_only, eta0, theta0, l2)
+            conv0 = conv0 | _optimal(kl_only, eta0, 0.0, theta0, l2)
             eta1, theta1, conv1 = _bisection_fallback(std_problem, theta)
             eta0 = jnp.where(conv0, eta0, eta1)
             theta0 = jnp.where(conv0, theta0, theta1)

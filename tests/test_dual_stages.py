@@ -201,12 +201,21 @@ def test_infinite_weights_meet_the_kl_bound_and_stationarity(kappa, solver):
     assert np.max(np.abs(resid)) <= 1e-2
 
 
-def test_infinite_fallback_keeps_the_value_function():
+def test_infinite_fallback_keeps_the_value_function(monkeypatch):
     """When the entropy-bounded solve fails, A.29 is solved again without the
     entropy term: KL = ε and feature matching still hold (θ is not dropped)."""
     problem = infinite_problem(2, kappa=0.45)
-    failing = jit0(functools.partial(dual.solve, maxiter=2000, tol=1e-12))  # tol unreachable
-    sol = failing(problem)
+    real = dual.MINIMISERS["optax"]
+
+    def fails_with_entropy(value, stages, dv, on, maxiter, tol, dtype):
+        """The real minimiser where the entropy term is off; η = 1, ξ = θ = 0 where on."""
+        (eta, xi, theta), it, conv = real(value, stages, dv, on, maxiter, tol, dtype)
+        bad = on[0]
+        return ((jnp.where(bad, 1.0, eta), jnp.where(bad, 0.0, xi), jnp.where(bad, 0.0, theta)),
+                it, conv & ~bad)
+
+    monkeypatch.setitem(dual.MINIMISERS, "optax", fails_with_entropy)
+    sol = jax.jit(dual.solve)(problem)
     assert bool(sol.entropy_fallback) and bool(sol.converged)
     assert abs(float(sol.kl) - 0.5) <= 5 * TOL
     assert np.any(np.abs(np.asarray(sol.theta)) > 1e-3)
