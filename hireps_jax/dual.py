@@ -154,13 +154,16 @@ def measures(problem: DualProblem, eta, xi, theta, theta_next=None):
 def _constraints_met(problem: DualProblem, kl, ent, eta, xi, tol=1e-3):
     """The optimality conditions of the dual in η and ξ, checked on the weights.
 
-    ∂g/∂η = 0 and ∂g/∂ξ = 0 mean: KL = ε (or η at its lower end with KL ≤ ε),
+    ∂g/∂η = 0 and ∂g/∂ξ = 0 mean: KL = ε (or η → 0 with KL ≤ ε),
     and entropy ≤ κ̃ with equality unless ξ = 0. A solve that stops at its
     iteration limit with these met within `tol` (and ∇_θ g ≈ 0, `_matched`) has
     found the solution.
     """
     eps = problem.epsilon
-    kl_ok = (kl <= eps + tol) & ((jnp.abs(kl - eps) <= tol) | (eta <= 2 * jnp.exp(-LOG_BOUND)))
+    # complementary slackness η (ε - KL) = 0: KL = ε, or η so small (standardised
+    # units) that the slack costs the dual less than tol/10 (η → 0: greedy weights
+    # already within the bound, as for a stage whose best samples differ little)
+    kl_ok = (kl <= eps + tol) & ((jnp.abs(kl - eps) <= tol) | (eta * (eps - kl) <= 0.1 * tol))
     on = _entropy_on(problem)
     kappa = jnp.where(on, problem.kappa, 0.0)
     ent_ok = ~on | ((ent <= kappa + tol) & ((jnp.abs(ent - kappa) <= tol) | (xi <= 1e-4)))
@@ -289,9 +292,9 @@ def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
     direction solves the free block with the eigenvalues' absolute values,
     floored (a descent direction also where the Hessian in log η is
     indefinite); then all LINE_SEARCH step sizes along the projected path are
-    tried and the lowest value kept (none lower: the full step if the value
-    stays within rounding and the projected gradient shrinks, as near the
-    minimum in float32; else stay). ξ starts at 0 and is linear, so an inactive
+    tried and the lowest value kept (none lower, as near the minimum in
+    float32: of the steps whose value stays within rounding, the one with the
+    smallest projected gradient, if smaller than now; else stay). ξ starts at 0 and is linear, so an inactive
     entropy bound is held at ξ = 0 exactly and an active one converges
     quadratically (a log ξ would creep towards 0 by one unit per step). A
     vmapped batch runs exactly the same work per problem. Converged: the
@@ -333,14 +336,16 @@ def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
         values = jnp.where(jnp.isfinite(values), values, jnp.inf)
         best = jnp.argmin(values)
         ok = jnp.isfinite(fx) & (values[best] < fx) & jnp.all(jnp.isfinite(d))
-        # near the minimum float32 cannot see the decrease: take the full step if the
-        # value does not rise beyond rounding and the gradient shrinks
-        full = trials[0]
-        g_full = jax.grad(f)(full)
-        g_full = jnp.where(free_of(full, g_full), g_full, 0.0)
-        flat = values[0] <= fx + 1e-6 * (1.0 + jnp.abs(fx))
-        closer = flat & (jnp.sum(g_full**2) < jnp.sum(g**2)) & jnp.all(jnp.isfinite(d))
-        return jnp.where(ok, trials[best], jnp.where(closer, full, x))
+        # near the minimum float32 cannot see the decrease: among the steps whose value
+        # does not rise beyond rounding, take the one with the smallest projected gradient
+        grads = jax.vmap(jax.grad(f))(trials)
+        grads = jnp.where(jax.vmap(free_of)(trials, grads), grads, 0.0)
+        norms = jnp.sum(grads**2, axis=1)
+        flat = values <= fx + 1e-6 * (1.0 + jnp.abs(fx))
+        norms = jnp.where(flat & jnp.isfinite(norms), norms, jnp.inf)
+        least = jnp.argmin(norms)
+        closer = (norms[least] < jnp.sum(g**2)) & jnp.all(jnp.isfinite(d))
+        return jnp.where(ok, trials[best], jnp.where(closer, trials[least], x))
 
     def raw_error(x):
         grad = jax.grad(f)(x)

@@ -1,14 +1,14 @@
-"""Compare the two minimisers of the episodic HiREPS dual (eq. A.15).
+"""Compare the three minimisers of the HiREPS duals (eqs. A.15, A.26, A.29).
 
 Solvers, each on batches of random dual problems (one vmapped, jitted call per
 batch):
 
-  solve/lbfgsb, solve/optax  `dual.solve(problem, solver=...)`: returns
-                             standardised, entropy fallback, results mapped back;
-  raw/lbfgsb, raw/optax      `dual._solve_lbfgsb` / `dual._solve_optax` called
-                             directly on the UNstandardised problem, once, no
-                             fallback: how robust each solver itself is to the
-                             reward scale.
+  solve/<name>  `dual.solve(problem, solver=name)` for name in lbfgsb, optax,
+                newton: returns standardised, entropy fallback, results mapped
+                back;
+  raw/<name>    `dual.SOLVERS[name]` called directly on the UNstandardised
+                problem, once, no fallback: how robust each solver itself is to
+                the reward scale.
 
 Problem families (N = 30 samples, all valid):
 
@@ -35,6 +35,11 @@ wall time of one batch after compilation.
     .venv/bin/python scripts/compare_dual_solvers.py            # full, writes docs/DUAL_SOLVERS.md
     .venv/bin/python scripts/compare_dual_solvers.py --quick    # 8 problems, dv = 3, 2 scales
     .venv/bin/python scripts/compare_dual_solvers.py --render runs/dual_solvers.json  # re-render
+    .venv/bin/python scripts/compare_dual_solvers.py --runner-only runs/x.json   # runner rates only
+
+Then, in real runs (`RUNNER`: the episodic A.15, time-indexed A.26 and
+infinite-horizon A.29 duals), the share of updates that fell back to the KL-only
+weights per solver (`--runner-before` adds rates saved at an earlier commit).
 """
 
 from __future__ import annotations
@@ -351,40 +356,38 @@ def _describe(v, t):
     )
 
 
+SOLVE = tuple(v for v in VARIANTS if v.startswith("solve/"))
+RAW = tuple(v for v in VARIANTS if v.startswith("raw/"))
+
+
 def conclusion(rows, scales, compile_seconds=None) -> list[str]:
-    a, b = "solve/lbfgsb", "solve/optax"
+    """The best `solve/*` variant (`_decide` against each other in turn) and the
+    totals behind it."""
     tot = {v: totals(rows, v) for v in VARIANTS}
-    winner, why = _decide(tot[a], tot[b])
-    if winner is None:
-        best, other = a, b
-        head = f"**Through `dual.solve`, neither solver is clearly better** ({why})"
+    best = SOLVE[0]
+    for v in SOLVE[1:]:
+        if _decide(tot[v], tot[best])[0] == 0:
+            best = v
+    others = [v for v in SOLVE if v != best]
+    verdicts = [(v, *_decide(tot[best], tot[v])) for v in others]
+    if all(w is None for _, w, _ in verdicts):
+        head = "**Through `dual.solve`, no solver is clearly better** (" + "; ".join(
+            f"against `{v}`: {why}" for v, _, why in verdicts) + ")"
     else:
-        best, other = (a, b) if winner == 0 else (b, a)
-        head = f"**Through `dual.solve`, `{best.split('/')[1]}` is the better solver**: {why}"
-        if "faster" not in why:
-            faster = tot[best]["time"] <= tot[other]["time"]
-            head += (f"; it is also {'faster' if faster else 'slower'} "
-                     f"({_fmt_time(tot[best]['time'])} vs {_fmt_time(tot[other]['time'])} ms "
-                     "summed batch time)")
-    lines = [
-        head + f". Over all {tot[a]['n']} problems per solver:",
-        "",
-        f"- {_describe(best, tot[best])};",
-        f"- {_describe(other, tot[other])}.",
+        head = f"**Through `dual.solve`, `{best.split('/')[1]}` is the best solver**: " + "; ".join(
+            f"against `{v}`: {why if w is not None else 'no clear difference'}"
+            for v, w, why in verdicts)
+    lines = [head + f". Over all {tot[best]['n']} problems per solver:", ""]
+    lines += [f"- {_describe(v, tot[v])};" for v in (best, *others)]
+    lines[-1] = lines[-1][:-1] + "."
+    lines.append("")
+    overlap = {v: totals(rows, v, families=("overlap",))["fallback"] for v in SOLVE}
+    lines += [
+        "Fallbacks to the KL-only weights (the entropy-bounded solve failed): "
+        + ", ".join(f"`{v}` {tot[v]['fallback']} (overlap family {overlap[v]})" for v in SOLVE)
+        + ".",
         "",
     ]
-    fa, fb = tot[a]["fallback"], tot[b]["fallback"]
-    if fa != fb:
-        more, less = (a, b) if fa > fb else (b, a)
-        lines += [
-            f"The entropy-bounded solve failed and fell back to the KL-only weights in "
-            f"{tot[more]['fallback']} problems with `{more}` against {tot[less]['fallback']} "
-            f"with `{less}` (overlap family: "
-            f"{totals(rows, more, families=('overlap',))['fallback']} vs "
-            f"{totals(rows, less, families=('overlap',))['fallback']}), so `{less}` keeps the "
-            "option-separating bound more often.",
-            "",
-        ]
     if compile_seconds:
         lines += [
             "Compilation (vmapped, all shapes of this run, summed): "
@@ -393,14 +396,13 @@ def conclusion(rows, scales, compile_seconds=None) -> list[str]:
         ]
     for fams, label in ((("reps", "separated"), "feasible families (reps, separated)"),
                         (("overlap",), "overlap family")):
-        ta, tb = totals(rows, a, families=fams), totals(rows, b, families=fams)
-        lines.append(
-            f"On the {label}: `{a}` {ta['n'] - ta['good']}/{ta['n']} not solved correctly, "
-            f"{ta['fb_unneeded']} unneeded fallbacks, {_fmt_time(ta['time'])} ms; `{b}` "
-            f"{tb['n'] - tb['good']}/{tb['n']}, {tb['fb_unneeded']} unneeded fallbacks, "
-            f"{_fmt_time(tb['time'])} ms."
-        )
-        lines.append("")
+        parts = []
+        for v in SOLVE:
+            t = totals(rows, v, families=fams)
+            parts.append(f"`{v}` {t['n'] - t['good']}/{t['n']} not solved correctly, "
+                         f"{t['fb_unneeded']} unneeded fallbacks, {_fmt_time(t['time'])} ms")
+        lines += [f"On the {label}: " + "; ".join(parts) + ".", ""]
+
     def per_scale(v):
         per = []
         for s in scales:
@@ -408,19 +410,89 @@ def conclusion(rows, scales, compile_seconds=None) -> list[str]:
             per.append(f"{_fmt_scale(s)}: {t['n'] - t['good']} + {t['fb_unneeded']}")
         return f"`{v}` {', '.join(per)}"
 
-    n_scale = totals(rows, a, scales=(scales[0],))["n"]
+    n_scale = totals(rows, best, scales=(scales[0],))["n"]
     lines.append(
         f"Reward-scale robustness, per reward scale (of {n_scale} problems each) the problems "
         "not solved correctly + the unneeded fallbacks: without standardisation "
-        + "; ".join(per_scale(v) for v in ("raw/lbfgsb", "raw/optax"))
-        + "; through `solve` " + "; ".join(per_scale(v) for v in (a, b)) + "."
+        + "; ".join(per_scale(v) for v in RAW)
+        + "; through `solve` " + "; ".join(per_scale(v) for v in SOLVE) + "."
     )
     return lines
 
 
+# --- in the runner ------------------------------------------------------------------
+
+RUNNER = {  # dual -> (config file, variant, iterations)
+    "A.15 episodic: puddle, HiREPS κ = 0.9": ("puddle.toml", "HiREPS bounded (κ=0.9)", 20),
+    "A.26 time-indexed: via-point sequencing": ("viapoint_seq.toml", "time-indexed HiREPS", 20),
+    "A.29 infinite horizon: pendulum, 5 sub-policies": ("pendulum_inf.toml", "5 sub-policies", 10),
+}
+
+
+def runner_rates(seeds: int, solvers=tuple(dual.SOLVERS)) -> list[dict]:
+    """Per (dual, solver): the fraction of (seed, iteration[, stage]) updates that fell
+    back to the KL-only weights (`entropy_fallback`) in real runs, and the wall
+    time of the run after compilation (all seeds in one vmapped block)."""
+    from hireps_jax.experiment import build, config, runner  # noqa: PLC0415
+
+    out = []
+    for label, (file, variant, iterations) in RUNNER.items():
+        for solver in solvers:
+            cfg = config.load(ROOT / "configs" / file, {"algorithm.solver": solver})
+            cfg = config.variants(cfg)[variant]
+            exp = build.experiment(cfg)
+            hp = build.hyperparameters(cfg, exp.learner)
+
+            def once():
+                t0 = time.perf_counter()
+                m, _ = runner.run(exp, np.arange(seeds), hp, iterations, chunk=iterations,
+                                  block=seeds)
+                return m, time.perf_counter() - t0
+
+            _, first = once()
+            metrics, seconds = once()
+            fb = np.asarray(metrics["entropy_fallback"], bool)
+            row = dict(dual=label, solver=solver, seeds=seeds, iterations=iterations,
+                       device=f"{jax.devices()[0].platform} {jax.devices()[0].device_kind}",
+                       updates=int(fb.size), fallback=float(fb.mean()),
+                       not_converged=float(1.0 - np.asarray(metrics["converged"]).mean()),
+                       seconds=seconds, first_s=first)
+            out.append(row)
+            print(f"{label:50s} {solver:7s} fallback {row['fallback']:6.1%} not converged "
+                  f"{row['not_converged']:6.1%} {seconds:7.2f} s (first {first:5.1f} s)", flush=True)
+    return out
+
+
+def runner_markdown(tables: list[list[dict]]) -> list[str]:
+    """One table per saved or measured set of in-runner rates (its commit and device)."""
+    tables = [t for t in tables if t]
+    if not tables:
+        return []
+    out = [
+        "## Fallback rates in the runner",
+        "",
+        "Real runs, all seeds in one vmapped block: the share of updates (seed × iteration) "
+        "whose entropy-bounded solve fell back to the KL-only weights (`entropy_fallback`; "
+        "A.26: any stage), the share whose solution was not accepted (`converged` false), "
+        "and the run's wall time after compilation. Configs as in `configs/` with "
+        "`algorithm.solver` set.",
+        "",
+    ]
+    for rows in tables:
+        r0 = rows[0]
+        out += [f"Commit {r0['commit']}, {r0['device']}, jax {r0['jax']}, {r0['seeds']} seeds:", "",
+                "| dual | solver | iterations | updates | fallback | not converged | wall s |",
+                "|---|---|---|---|---|---|---|"]
+        out += [f"| {r['dual']} | {r['solver']} | {r['iterations']} | {r['updates']} | "
+                f"{r['fallback']:.1%} | {r['not_converged']:.1%} | {r['seconds']:.2f} |"
+                for r in rows]
+        out.append("")
+    return out
+
+
 def markdown(rows, meta, scales) -> str:
     out = [
-        "# Dual solvers: jaxopt L-BFGS-B vs optax L-BFGS",
+        "# Dual solvers: jaxopt L-BFGS-B, optax L-BFGS and fixed-trip Newton",
         "",
         "Generated by `scripts/compare_dual_solvers.py`"
         + (" (`--quick`)" if meta["quick"] else "")
@@ -443,7 +515,7 @@ def markdown(rows, meta, scales) -> str:
         "",
         "- `solve/<solver>`: `dual.solve(problem, solver=...)` (returns standardised, "
         "entropy fallback, REPS with `entropy=False`).",
-        "- `raw/<solver>`: `dual._solve_lbfgsb` / `dual._solve_optax` on the problem as "
+        "- `raw/<solver>`: `dual.SOLVERS[solver]` on the problem as "
         "given (no standardisation, one run, no fallback, maxiter 200, tol 1e-5); "
         "*fallback* counts the problems where `solve` would drop the entropy bound "
         "(not converged, or ξ > 0.99 ξ_max with ξ_max = 1e3 in reward units here).",
@@ -502,6 +574,7 @@ def markdown(rows, meta, scales) -> str:
                 f"{_fmt_frac(r['xi_pos'])} | {fb} | {_fmt_time(r['time'])} |"
             )
     out.append("")
+    out += runner_markdown(meta.get("runner_tables", []))
     return "\n".join(out)
 
 
@@ -532,7 +605,22 @@ def main(argv=None):
     )
     ap.add_argument("--render", type=Path, default=None,
                     help="only rewrite the markdown from a saved runs/dual_solvers.json")
+    ap.add_argument("--runner-seeds", type=int, default=0,
+                    help="measure the in-runner fallback rates here with this many seeds")
+    ap.add_argument("--runner-only", type=Path, default=None, metavar="JSON",
+                    help="only measure the in-runner fallback rates, save them to JSON")
+    ap.add_argument("--runner-saved", type=Path, nargs="*", default=[], metavar="JSON",
+                    help="in-runner rates saved by --runner-only (other commits or devices)")
+    ap.add_argument("--commit", default=None,
+                    help="the commit of the code measured, where git cannot tell (a copy)")
     args = ap.parse_args(argv)
+    if args.runner_only is not None:
+        rows = runner_rates(args.runner_seeds or 10)
+        for r in rows:
+            r.update(commit=args.commit or _git_commit(), jax=jax.__version__)
+        write_atomic(args.runner_only, json.dumps(rows, indent=1))
+        print(f"wrote {args.runner_only}")
+        return
     if args.render is not None:
         saved = json.loads(args.render.read_text())
         out = args.out or ROOT / ("runs/dual_solvers_quick.md" if saved["meta"]["quick"]
@@ -602,6 +690,13 @@ def main(argv=None):
         runtime=time.perf_counter() - start,
     )
     meta["compile_seconds"] = dict(COMPILE_SECONDS)
+    meta["runner_tables"] = [json.loads(f.read_text()) for f in args.runner_saved]
+    if args.runner_seeds > 0:
+        measured = runner_rates(args.runner_seeds)
+        for r in measured:
+            r.update(commit=meta["commit"], jax=jax.__version__)
+        meta["runner_tables"].append(measured)
+    meta["runtime"] = time.perf_counter() - start
     meta["scales"] = list(scales)
     text = markdown(rows, meta, scales)
     write_atomic(args.out, text)
