@@ -36,9 +36,9 @@ CONFIGS = {  # name -> (config file, variant, iterations timed)
 }
 
 
-def experiment(name):
+def experiment(name, solver=None):
     cfg_file, variant, iterations = CONFIGS[name]
-    cfg = config.load(ROOT / "configs" / cfg_file)
+    cfg = config.load(ROOT / "configs" / cfg_file, {"algorithm.solver": solver} if solver else None)
     variants = config.variants(cfg)
     cfg = variants[variant] if variant else next(iter(variants.values()))
     exp = build.experiment(cfg)
@@ -61,6 +61,8 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 100])
     ap.add_argument("--blocks", nargs="+", default=["1", "4", "all"], help="widths, or 'all'")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--iterations", type=int, default=None, help="default: per config")
+    ap.add_argument("--solver", default=None, help="algorithm.solver (default: the config's)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_blocks.json")
     args = ap.parse_args(argv)
     device = jax.devices()[0]
@@ -68,7 +70,8 @@ def main(argv=None):
     print(f"device: {device.platform} {device.device_kind} × {jax.local_device_count()}, "
           f"default block {runner.default_block()}")
     for name in args.configs:
-        exp, hp, iterations = experiment(name)
+        exp, hp, iterations = experiment(name, args.solver)
+        iterations = args.iterations or iterations
         for seeds in args.seeds:
             if name == "pendulum-inf" and seeds > 10 and jax.default_backend() == "cpu":
                 continue  # minutes per row on two cores
@@ -77,7 +80,8 @@ def main(argv=None):
                 width = seeds if b == "all" else int(b)
                 first, sec = (ref_first, ref) if width == seeds else timed(
                     exp, hp, seeds, iterations, width, args.repeats)
-                row = {"config": name, "seeds": seeds, "block": b, "width": width,
+                row = {"config": name, "solver": args.solver or "config", "seeds": seeds,
+                       "block": b, "width": width,
                        "iterations": iterations, "seconds": sec, "first_s": first,
                        "iteration_seeds_per_s": iterations * seeds / sec,
                        "vs_one_block": ref / sec}

@@ -623,6 +623,8 @@ def main(argv=None):
         return
     if args.render is not None:
         saved = json.loads(args.render.read_text())
+        saved["meta"]["runner_tables"] = saved["meta"].get("runner_tables", []) + [
+            json.loads(f.read_text()) for f in args.runner_saved]
         out = args.out or ROOT / ("runs/dual_solvers_quick.md" if saved["meta"]["quick"]
                                   else "docs/DUAL_SOLVERS.md")
         write_atomic(out, markdown(saved["rows"], saved["meta"], tuple(saved["meta"]["scales"])))
