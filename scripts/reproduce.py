@@ -1,26 +1,35 @@
 """Run the chapter-2 experiments and regenerate docs/RESULTS.md.
 
-Each experiment of docs/CLAIMS.md (rows bimodal, puddle,
-tetherball-planar, reaching, tetherball-arm, viapoint-seq, hockey,
-pendulum-inf, ball-beam) runs from its config in configs/ with the config's
-seeds (10 unless the thesis says otherwise) into results/<name>/ (resumable;
-finished groups are reused), then each thesis claim is checked on the saved
-metrics. Usage:
+Each experiment of docs/CLAIMS.md (rows bimodal, puddle, tetherball-planar,
+reaching, tetherball-arm, viapoint-seq, hockey, pendulum-inf, ball-beam) runs
+from its config in configs/ with the config's seeds into results/<name>/
+(resumable; finished groups are reused), then each thesis claim is checked on
+the saved metrics. Every check states when and what it counts; proportions of
+seeds carry Wilson 95 % intervals, differences of per-seed means Welch 95 %
+intervals, and a claim holds / does not hold / is not decided by where those
+intervals lie (`verdict`). Sensitivity sweeps over settings the thesis leaves
+open are reported beside the claims. Usage:
 
     .venv/bin/python scripts/reproduce.py            # run what is missing, write the report
     .venv/bin/python scripts/reproduce.py --report   # only rewrite the report from saved runs
     .venv/bin/python scripts/reproduce.py --only puddle bimodal
+    .venv/bin/python scripts/reproduce.py --results /tmp/r --docs /tmp/d --seeds 2 --iterations 3
+        # a smoke run: shortened runs are named as such in the report's header
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -32,324 +41,454 @@ from hireps_jax.experiment import config, plots, store, sweep  # noqa: E402
 
 RESULTS = ROOT / "results"
 DOCS = ROOT / "docs"
+INF = math.inf
 
-# name -> (config file, sweep over dotted keys)
+
+class Exp(NamedTuple):
+    """A config, a sweep over dotted keys, and whether its variants run (False:
+    only the base config, swept)."""
+
+    config: str
+    grid: dict = {}
+    variants: bool = True
+
+
 EXPERIMENTS = {
-    "bimodal": ("bimodal.toml", {}),
-    "puddle": ("puddle.toml", {}),
-    "tetherball_planar": ("tetherball_planar.toml", {}),
-    "tetherball_planar_nocontext": ("tetherball_planar_nocontext.toml", {}),
-    "reaching_baselines": ("reaching_baselines.toml", {"hyperparameters.init_std": [0.1, 0.3, 1.0]}),
-    "reaching_kappa": ("reaching.toml", {"hyperparameters.kappa": [0.7, 0.8, 0.9, 1.0, float("inf")]}),
-    "reaching_sigma_mu": ("reaching.toml", {"hyperparameters.init_mean_std": [0.0, 0.5, 1.5]}),
-    "reaching_assignment": ("reaching.toml", {"algorithm.assignment": ["soft", "hard"]}),
-    "reaching_blocking": ("reaching_blocking.toml", {}),
-    "ball_beam": ("ball_beam.toml", {}),
-    "viapoint_seq": ("viapoint_seq.toml", {}),
-    "pendulum_options": ("pendulum_inf.toml", {}),
-    "pendulum_flat": ("pendulum_flat.toml", {}),
-    "pendulum_hold": ("pendulum_hold.toml", {"task.d": [1, 3, 5, 10]}),
-    "pendulum_kmeans": ("pendulum_kmeans.toml", {}),
-    "hockey": ("hockey.toml", {}),
-    "tetherball_arm": ("tetherball_arm.toml", {}),
+    "bimodal": Exp("bimodal.toml"),
+    "puddle": Exp("puddle.toml"),
+    "tetherball_planar": Exp("tetherball_planar.toml"),
+    "tetherball_planar_nocontext": Exp("tetherball_planar_nocontext.toml"),
+    "reaching_baselines": Exp("reaching_baselines.toml", {"hyperparameters.init_std": [0.1, 0.3, 1.0]}),
+    "reaching_kappa": Exp("reaching.toml", {"hyperparameters.kappa": [0.7, 0.8, 0.9, 1.0, INF]}),
+    "reaching_sigma_mu": Exp("reaching.toml", {"hyperparameters.init_mean_std": [0.0, 0.5, 1.5]}),
+    "reaching_assignment": Exp("reaching.toml", {"algorithm.assignment": ["soft", "hard"]}),
+    "reaching_blocking": Exp("reaching_blocking.toml"),
+    "ball_beam": Exp("ball_beam.toml"),
+    "viapoint_seq": Exp("viapoint_seq.toml"),
+    "pendulum_options": Exp("pendulum_inf.toml"),
+    "pendulum_flat": Exp("pendulum_flat.toml"),
+    "pendulum_hold": Exp("pendulum_hold.toml", {"task.d": [1, 3, 5, 10]}),
+    "pendulum_kmeans": Exp("pendulum_kmeans.toml"),
+    "hockey": Exp("hockey.toml"),
+    "tetherball_arm": Exp("tetherball_arm.toml"),
+    # sensitivity sweeps over what the thesis leaves open (base config = bounded HiREPS)
+    "bimodal_sensitivity": Exp("bimodal.toml", {
+        "samples_per_iteration": [10, 20], "algorithm.min_samples_per_option": [2, 5],
+        "algorithm.prune_threshold": [0.0, 1e-4], "hyperparameters.kappa": [0.8, INF]}, False),
+    "puddle_sensitivity": Exp("puddle.toml", {
+        "hyperparameters.kappa": [0.5, 0.7, 0.9, INF], "algorithm.prune_threshold": [0.0, 1e-4]},
+        False),
 }
 
 
-def run_all(names, seeds):
+def load_config(name, iterations=None):
+    e = EXPERIMENTS[name]
+    cfg = config.load(ROOT / "configs" / e.config, {"iterations": iterations} if iterations else None)
+    return cfg if e.variants else cfg.model_copy(update={"variants": {}})
+
+
+def run_all(names, seeds, iterations):
     for name in names:
-        cfg_file, grid = EXPERIMENTS[name]
-        path = ROOT / "configs" / cfg_file
-        cfg = config.load(path)
+        e = EXPERIMENTS[name]
+        cfg = load_config(name, iterations)
         out = RESULTS / name
-        record = out / "record.json"
-        if record.exists() and '"complete"' in record.read_text():
-            print(f"{name}: saved run found in {out.relative_to(ROOT)}")
+        if '"complete"' in _read(out / "record.json"):
+            print(f"{name}: saved run found in {out}")
             continue
         t0 = time.time()
-        groups = sweep.plan(cfg, grid, source=str(path))
-        base = {"config": cfg_file, "sweep": grid}
+        groups = sweep.plan(cfg, e.grid, source=e.config)
+        base = {"config": e.config, "sweep": e.grid, "variants": e.variants}
         sweep.execute(groups, seeds or cfg.seeds, out, progress=True, base=base)
         plots.plot_runs([out])
         print(f"{name}: {time.time() - t0:.0f} s")
 
 
-# ---------------------------------------------------------------- analysis helpers
+# ---------------------------------------------------------------- statistics and verdicts
+
+HOLDS, FAILS, UNDECIDED, NOT_RUN = "holds", "does not hold", "not decided", "not run"
+Z95 = float(stats.norm.ppf(0.975))
+
+
+class Est(NamedTuple):
+    """An estimate with its 95 % interval; `share` prints as a percentage."""
+
+    value: float
+    lo: float
+    hi: float
+    share: bool = False
+
+    def __str__(self):
+        if self.share:
+            return f"{self.value:.0%} [{self.lo:.0%}, {self.hi:.0%}]"
+        return f"{self.value:+.3g} [{self.lo:+.3g}, {self.hi:+.3g}]"
+
+
+def wilson(k, n, z=Z95) -> Est:
+    """Wilson score interval of the proportion k/n."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return Est(p, centre - half, centre + half, True)
+
+
+def share(mask) -> Est:
+    """Proportion of seeds where `mask` (S,) is true."""
+    mask = np.asarray(mask, bool)
+    return wilson(int(mask.sum()), mask.size)
+
+
+def share_diff(a, b) -> Est:
+    """Difference of two proportions of seeds, Newcombe's hybrid score interval
+    (from the two Wilson intervals)."""
+    pa, pb = share(a), share(b)
+    d = pa.value - pb.value
+    return Est(d, d - math.hypot(pa.value - pa.lo, pb.hi - pb.value),
+               d + math.hypot(pa.hi - pa.value, pb.value - pb.lo), True)
+
+
+def mean_diff(a, b=None) -> Est:
+    """mean(a) - mean(b) of per-seed values with the Welch t interval (b None:
+    the t interval of mean(a))."""
+    a = np.asarray(a, float)
+    if a.size < 2 or (b is not None and np.size(b) < 2):
+        return Est(float(a.mean() - (0 if b is None else np.mean(b))), math.nan, math.nan)
+    va, df = a.var(ddof=1) / a.size, a.size - 1.0
+    d, var = a.mean(), va
+    if b is not None:
+        b = np.asarray(b, float)
+        vb = b.var(ddof=1) / b.size
+        d, var = d - b.mean(), va + vb
+        df = var**2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1)) if var > 0 else 1.0
+    half = float(stats.t.ppf(0.975, df)) * math.sqrt(var) if var > 0 else 0.0
+    return Est(float(d), float(d - half), float(d + half))
+
+
+def verdict(est: Est, low=-INF, high=INF) -> str:
+    """The claim "the quantity lies in (low, high)": holds when the whole 95 %
+    interval does, does not hold when none of it does, else not decided."""
+    if low < est.lo and est.hi < high:
+        return HOLDS
+    if est.hi <= low or est.lo >= high:
+        return FAILS
+    return UNDECIDED
+
+
+def all_of(verdicts) -> str:
+    verdicts = list(verdicts)
+    if FAILS in verdicts:
+        return FAILS
+    return HOLDS if all(v == HOLDS for v in verdicts) else UNDECIDED
+
+
+class Part(NamedTuple):
+    name: str
+    est: Est
+    verdict: str
+
+
+def part(name, est, low=-INF, high=INF) -> Part:
+    """One interval test of a check: `est` claimed to lie in (low, high)."""
+    return Part(name, est, verdict(est, low, high))
+
+
+class Row(NamedTuple):
+    exp: str
+    claim: str  # the thesis' sentence, with its section / figure
+    check: str  # when and what is counted, and the interval each part needs
+    parts: list
+    info: str = ""  # further numbers shown, not part of the verdict
+    note: str = ""  # what changed in the check or the setting (the report's "why")
+
+    @property
+    def verdict(self):
+        return all_of(p.verdict for p in self.parts) if self.parts else NOT_RUN
+
+    @property
+    def ours(self):
+        shown = [f"{p.name}: {p.est} ({p.verdict})" for p in self.parts]
+        return "; ".join(shown + ([self.info] if self.info else []))
+
+
+# ---------------------------------------------------------------- metric helpers
+
+_RUNS: dict = {}
 
 
 def by_label(name):
-    return {p["label"]: p for p in store.load_run(RESULTS / name)}
+    if name not in _RUNS:
+        _RUNS[name] = {p["label"]: p for p in store.load_run(RESULTS / name)}
+    return _RUNS[name]
+
+
+def iterations_of(name):
+    return next(iter(by_label(name).values()))["metrics"]["reward"].shape[1]
+
+
+def at(point, metric, k):
+    """metric at iteration k (1-based; the last one when the run is shorter), per seed."""
+    x = point["metrics"][metric]
+    return x[:, min(k, x.shape[1]) - 1]
 
 
 def auc(point, metric="reward_eval"):
-    """Mean over iterations and seeds: area under the learning curve."""
-    return float(np.mean(point["metrics"][metric]))
+    """Per seed: mean over iterations (area under the learning curve)."""
+    return np.mean(point["metrics"][metric], axis=1)
 
 
 def final(point, metric="reward_eval", last=5):
-    return float(np.mean(point["metrics"][metric][:, -last:]))
-
-
-def per_seed_final(point, metric="reward_eval", last=5):
+    """Per seed: mean over the last `last` iterations."""
     return np.mean(point["metrics"][metric][:, -last:], axis=1)
+
+
+def early(point, metric="reward_eval", first=10):
+    """Per seed: mean over the first `first` iterations."""
+    return np.mean(point["metrics"][metric][:, :first], axis=1)
 
 
 def fmt(x):
     return f"{x:.3g}"
 
 
-def row(exp, claim, ours, holds):
-    return {"exp": exp, "claim": claim, "ours": ours, "holds": holds}
+# ---------------------------------------------------------------- §2.4, §2.9.1
 
 
-def covered_goals(point, goals, radius=0.3):
-    """Per seed: how many goals have an active option mean within `radius` at the end."""
-    mean = point["metrics"]["option_mean"][:, -1]  # (S, O, 2)
-    active = point["metrics"]["option_active"][:, -1]  # (S, O)
-    d = np.linalg.norm(mean[:, :, None, :] - np.asarray(goals)[None, None], axis=-1)  # (S, O, G)
-    near = (d < radius) & active[:, :, None]
-    return near.any(axis=1).sum(axis=1)
+BIMODAL_RADIUS = 0.3  # a goal is held by a sub-policy whose mean lies this close (r ≥ -0.09)
+QUICKLY = (5, 10)  # "the sub-policies quickly separate": checked at these iterations
 
 
-# ---------------------------------------------------------------- claims
+def goals_held(point, k):
+    """Per seed: bimodal goals with an active sub-policy's mean within
+    BIMODAL_RADIUS at iteration k, whatever its gating share (as Fig 2.5d counts)."""
+    task = registry.make("bimodal")
+    goals = np.array([task.goal1, task.goal2])
+    mean, active = at(point, "option_mean", k), at(point, "option_active", k)  # (S,O,2), (S,O)
+    near = (np.linalg.norm(mean[:, :, None] - goals[None, None], axis=-1) < BIMODAL_RADIUS)
+    return (near & active[:, :, None]).any(axis=1).sum(axis=1)
 
 
 def check_bimodal():
     pts = by_label("bimodal")
-    task = registry.make("bimodal")
-    goals = np.array([task.goal1, task.goal2])
-    both = {k: float(np.mean(covered_goals(p, goals) == 2)) for k, p in pts.items()}
-    early = {k: float(np.mean(p["metrics"]["reward"][:, :10])) for k, p in pts.items()}
-    ours = "; ".join(
-        f"{k}: both goals held in {both[k]:.0%} of seeds, mean sample return (it. 1-10) {fmt(early[k])}"
-        for k in pts
-    )
-    holds = both["HiREPS κ=0.8"] >= 0.7 and both["HiREPS κ=0.8"] > both["HiREPS κ=∞"]
-    return [row("bimodal", "REPS and HiREPS κ̃=∞ average over both modes; κ̃=0.8 separates its two "
-                "sub-policies onto both modes", ours, holds)]
+    b, u = pts["HiREPS κ=0.8"], pts["HiREPS κ=∞"]
+    parts = []
+    for k in QUICKLY:
+        parts.append(part(f"κ=0.8 − κ=∞, share of seeds with both goals held at it. {k}",
+                          share_diff(goals_held(b, k) == 2, goals_held(u, k) == 2), low=0))
+    k = QUICKLY[-1]
+    parts.append(part(f"κ=0.8, both goals held at it. {k}", share(goals_held(b, k) == 2), low=0.5))
+    info = ", ".join(f"{lab}: both held at it. {k} in {share(goals_held(p, k) == 2)}"
+                     for lab, p in pts.items() for k in QUICKLY)
+    return [Row(
+        "bimodal", "§2.4, Fig 2.2: REPS and HiREPS with κ̃=∞ average over both modes; with κ̃=0.8 "
+        "\"the sub-policies quickly separate and concentrate on the two individual modes\"",
+        f"a goal is held at iteration k when an active sub-policy's mean lies within "
+        f"{BIMODAL_RADIUS} of it, whatever its gating share (as Fig 2.5d counts modes); share of "
+        f"seeds holding both goals at k = {QUICKLY[0]} and {QUICKLY[1]} ('quickly'). Holds when "
+        f"κ=0.8 holds both more often than κ=∞ at both k (Newcombe interval of the difference > 0) "
+        f"and in more than half of the seeds at k = {k} (Wilson interval > 50 %)",
+        parts, info,
+        "check now counts goals held at iterations 5 and 10, not active options at the last "
+        "iteration; config now 20 samples/it. (§2.9.2), reuse 3 (§2.8.4), 5 forced samples per "
+        "option (§2.8.1), no pruning (the toy of Fig 2.2 does not prune), 100 seeds")]
 
 
-def puddle_modes(point):
-    """Per seed: 1 if active options go both above and below the puddle at the end."""
-    mean = point["metrics"]["option_mean"][:, -1]
-    active = point["metrics"]["option_active"][:, -1]
-    side = np.sign(mean[:, :, 1] + mean[:, :, 2])
-    up = ((side > 0) & active).any(axis=1)
-    down = ((side < 0) & active).any(axis=1)
-    return up & down
+PUDDLE_FREE = -1.5  # straight path through the puddle ≈ -1.99; detours ≈ -1.09 / -1.14
+PUDDLE_AT = (30, 80)  # Fig 2.3a: "samples from both modes ... after 30 iterations"; 80 in total
+
+
+def puddle_modes(point, k):
+    """Per seed: both detours (above and below the puddle) held at iteration k by an
+    active sub-policy whose mean path scores above PUDDLE_FREE, whatever its share."""
+    task = registry.make("puddle")
+    mean, active = at(point, "option_mean", k), at(point, "option_active", k)  # (S,O,5), (S,O)
+
+    @jax.jit
+    def score(a):
+        return task.reward(jax.random.key(0), (), jnp.zeros(0), task.clip(a), 0)
+
+    r = np.asarray(jax.vmap(score)(jnp.asarray(mean.reshape(-1, mean.shape[-1])))).reshape(active.shape)
+    side = np.sign(mean[:, :, 1] + mean[:, :, 2])  # the two detours bend the path up / down
+    good = active & (r > PUDDLE_FREE)
+    return ((side > 0) & good).any(axis=1) & ((side < 0) & good).any(axis=1)
 
 
 def check_puddle():
     pts = by_label("puddle")
     r, u, b = pts["REPS"], pts["HiREPS unbounded (κ=∞)"], pts["HiREPS bounded (κ=0.9)"]
-    a = {k: auc(p) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: AUC {fmt(a[k])}, final {fmt(final(p))}" for k, p in pts.items())
-    modes = {k: float(np.mean(puddle_modes(p))) for k, p in pts.items() if k != "REPS"}
-    ours2 = "; ".join(f"{k}: both modes in {v:.0%} of seeds" for k, v in modes.items())
-    return [
-        row("puddle", "bounded HiREPS > unbounded HiREPS > REPS in learning speed (area under "
-            "the mean-policy learning curve)", ours, auc(b) > auc(u) > auc(r)),
-        row("puddle", "bounded HiREPS finds both modes", ours2,
-            modes["HiREPS bounded (κ=0.9)"] >= 0.7),
-    ]
+    speed = Row(
+        "puddle", "§2.9.1, Fig 2.3b: bounded HiREPS > unbounded HiREPS (\"slightly better\") > "
+        "REPS in learning speed",
+        "per-seed AUC (mean over the 80 iterations of the mean policy's return); holds when the "
+        "Welch interval of bounded − unbounded and of unbounded − REPS lie above 0",
+        [part("AUC bounded − unbounded", mean_diff(auc(b), auc(u)), low=0),
+         part("AUC unbounded − REPS", mean_diff(auc(u), auc(r)), low=0)],
+        ", ".join(f"{k}: AUC {mean_diff(auc(p))}" for k, p in pts.items()),
+        "AUC differences with Welch intervals instead of a comparison of means; config now "
+        "reuse 3 (§2.8.4), no pruning, 100 seeds")
+    k0, k1 = PUDDLE_AT
+    modes = Row(
+        "puddle", "§2.9.1, Fig 2.3a: \"if we limit the entropy, the algorithm is able to reliably "
+        "find both modes\"",
+        f"both modes held at iteration {k0} (Fig 2.3a) by a sub-policy whose mean path passes the "
+        f"puddle on that side and scores > {PUDDLE_FREE}, whatever its gating share; holds when "
+        f"bounded holds both in more than half the seeds (Wilson > 50 %) and more often than "
+        f"unbounded (Newcombe > 0)",
+        [part(f"bounded, both modes at it. {k0}", share(puddle_modes(b, k0)), low=0.5),
+         part(f"bounded − unbounded at it. {k0}",
+              share_diff(puddle_modes(b, k0), puddle_modes(u, k0)), low=0)],
+        ", ".join(f"{lab}: both at it. {k1} in {share(puddle_modes(p, k1))}"
+                  for lab, p in (("bounded", b), ("unbounded", u))),
+        "check now counts modes held at iteration 30 by sub-policies on a puddle-free path, not "
+        "active options' signs at the end; pruning off")
+    return [speed, modes]
 
 
 def tetherball_mode_count(point, task, last=10):
     """Per seed: modes by the count of §2.9.1 at the end (no-context task)."""
     m = point["metrics"]
+    low = np.asarray(task.context_low + task.action_low)
+    high = np.asarray(task.context_high + task.action_high)
     counts = []
     for s in range(m["option_mean"].shape[0]):
         n = m["option_samples"][s, -last:]
         rew = np.where(n > 0, m["option_reward"][s, -last:], 0.0).sum(0) / np.maximum(n.sum(0), 1)
         used = (n.sum(0) > 0) & m["option_active"][s, -1]
         means = m["option_mean"][s, -1]
-        low = np.asarray(task.context_low + task.action_low)
-        high = np.asarray(task.context_high + task.action_high)
         ctx = np.zeros((means.shape[0], task.context_dim))
         counts.append(int(count_modes(ctx, means, rew, used, low, high)))
     return np.asarray(counts)
 
 
+SAME_LEVEL = 0.1  # tetherball: |final difference| below a tenth of the -1 "solved" level of Fig 2.5d
+
+
 def check_tetherball():
-    out = []
     pts = by_label("tetherball_planar")
     r, u, b = pts["REPS"], pts["HiREPS κ=∞"], pts["HiREPS κ=0.9"]
-    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, final {fmt(final(p))}" for k, p in pts.items())
-    out.append(row("tetherball-planar", "with context: bounded HiREPS > unbounded > REPS",
-                   ours, auc(b) > auc(u) > auc(r)))
+    ctx = Row(
+        "tetherball-planar", "§2.9.1, Fig 2.5a: with context, \"HiREPS with the bound on the overlap "
+        "outperforms the two other methods\"; HiREPS without the bound is better than REPS",
+        "per-seed AUC of the mean policy's return over the 100 iterations; holds when the Welch "
+        "intervals of κ=0.9 − κ=∞ and κ=∞ − REPS lie above 0",
+        [part("AUC κ=0.9 − κ=∞", mean_diff(auc(b), auc(u)), low=0),
+         part("AUC κ=∞ − REPS", mean_diff(auc(u), auc(r)), low=0)],
+        ", ".join(f"{k}: final {mean_diff(final(p))}" for k, p in pts.items()),
+        "Welch intervals on per-seed AUC; 100 seeds")
     pts = by_label("tetherball_planar_nocontext")
     r, u, b = pts["REPS"], pts["HiREPS κ=∞"], pts["HiREPS κ=0.9"]
-    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, final {fmt(final(p))}" for k, p in pts.items())
-    same_level = abs(final(r) - final(b)) <= 0.1 * max(abs(final(b)), 0.1)
-    out.append(row("tetherball-planar", "no context: REPS is slower but reaches the same level",
-                   ours, auc(r) < min(auc(u), auc(b)) and same_level))
+    noctx = Row(
+        "tetherball-planar", "§2.9.1, Fig 2.5b: without context REPS \"finally learns a solution that "
+        "is equally good\", HiREPS \"outperforms REPS in learning speed\"",
+        f"per-seed AUC (learning speed) and final return (mean of the last 5 iterations); holds "
+        f"when the Welch intervals of AUC κ=0.9 − REPS and κ=∞ − REPS lie above 0 and that of the "
+        f"final κ=0.9 − REPS inside ±{SAME_LEVEL}",
+        [part("AUC κ=0.9 − REPS", mean_diff(auc(b), auc(r)), low=0),
+         part("AUC κ=∞ − REPS", mean_diff(auc(u), auc(r)), low=0),
+         part("final κ=0.9 − REPS", mean_diff(final(b), final(r)), -SAME_LEVEL, SAME_LEVEL)],
+        note="Welch intervals; 'same level' is a ±0.1 interval test; 100 seeds")
     task = registry.make("tetherball-planar", contextual=False)
-    modes = {k: tetherball_mode_count(p, task) for k, p in pts.items() if k != "REPS"}
-    active = {k: float(np.mean(p["metrics"]["active_options"][:, -1])) for k, p in pts.items()
-              if k != "REPS"}
-    ours = "; ".join(f"{k}: {active[k]:.1f} sub-policies left, {modes[k].mean():.1f} modes"
-                     for k in modes)
-    out.append(row("tetherball-planar", "bounding uses fewer sub-policies yet finds more modes "
-                   "(5 partitions per dimension, mean reward > -1)", ours,
-                   active["HiREPS κ=0.9"] < active["HiREPS κ=∞"]
-                   and modes["HiREPS κ=0.9"].mean() > modes["HiREPS κ=∞"].mean()))
-    return out
+    modes = {k: tetherball_mode_count(p, task) for k, p in (("b", b), ("u", u))}
+    used = {k: final(p, "active_options", 1) for k, p in (("b", b), ("u", u))}
+    count = Row(
+        "tetherball-planar", "§2.9.1, Fig 2.5c/d: \"despite that HiREPS with bounding the overlap "
+        "uses less sub-policies, it can find more modes\"",
+        "at the last iteration: sub-policies left after pruning p(o) < 1e-4, and modes = cells of "
+        "a 5-per-dimension grid of the action box holding an active sub-policy whose samples of "
+        "the last 10 iterations average > -1 (Fig 2.5d); holds when the Welch intervals of "
+        "sub-policies κ=∞ − κ=0.9 and modes κ=0.9 − κ=∞ lie above 0",
+        [part("sub-policies κ=∞ − κ=0.9", mean_diff(used["u"], used["b"]), low=0),
+         part("modes κ=0.9 − κ=∞", mean_diff(modes["b"], modes["u"]), low=0)],
+        f"κ=0.9: {mean_diff(used['b'])} sub-policies, {mean_diff(modes['b'])} modes; κ=∞: "
+        f"{mean_diff(used['u'])} sub-policies, {mean_diff(modes['u'])} modes",
+        "Welch intervals on per-seed counts; 100 seeds")
+    return [ctx, noctx, count]
+
+
+# ---------------------------------------------------------------- §2.9.2
 
 
 def best_by_label_prefix(pts, prefix):
     cands = {k: p for k, p in pts.items() if k.startswith(prefix + " ")}
-    k = max(cands, key=lambda k: auc(cands[k]))
+    k = max(cands, key=lambda k: auc(cands[k]).mean())
     return k, cands[k]
+
+
+SIGMA_MU_SAME = 0.1  # reaching: "negligible" = final returns within ±0.1 of each other
+RECOVERED = -0.5  # reaching: final return of a trial that reaches the unblocked via points
+ABOUT_HALF = (0.25, 0.75)
 
 
 def check_reaching():
     out = []
     pts = by_label("reaching_baselines")
     best = {m: best_by_label_prefix(pts, m) for m in ("HiREPS", "PI^BB", "CMA-ES", "NES")}
-    ours = "; ".join(f"{lab}: AUC {fmt(auc(p))}, final {fmt(final(p))}" for lab, p in best.values())
     h = auc(best["HiREPS"][1])
-    out.append(row("reaching", "HiREPS converges faster than PI^BB, CMA-ES and NES (10 samples/"
-                   "iteration, each at its best initial std of 0.1/0.3/1.0)", ours,
-                   all(h > auc(p) for m, (_, p) in best.items() if m != "HiREPS")))
+    out.append(Row(
+        "reaching", "§2.9.2, Fig 2.9a: \"HiREPS converges faster than the alternative algorithms\" "
+        "(PI^BB, CMA-ES, NES; 10 samples/iteration, each at its best initial variance)",
+        "per-seed AUC of the mean policy's return, each method at the initial std (0.1/0.3/1.0) of "
+        "its highest mean AUC; holds when the Welch interval of HiREPS − each lies above 0",
+        [part(f"AUC HiREPS − {lab}", mean_diff(h, auc(p)), low=0)
+         for m, (lab, p) in best.items() if m != "HiREPS"],
+        ", ".join(f"{lab}: final {mean_diff(final(p))}" for lab, p in best.values()),
+        "Welch intervals on per-seed AUC; pruning off; 100 seeds"))
     pts = by_label("reaching_kappa")
-    a = {k: auc(p) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: AUC {fmt(v)}" for k, v in a.items())
-    k09 = a["kappa=0.9"]
-    out.append(row("reaching", "κ=0.9 learns fastest; κ ≥ 1 is slower", ours,
-                   k09 >= max(a.values()) - 1e-9 and a["kappa=1.0"] < k09 and a["kappa=inf"] < k09))
+    k09 = auc(pts["kappa=0.9"])
+    out.append(Row(
+        "reaching", "§2.9.2, Fig 2.11a: \"values for κ̃ ≥ 1 yield slower convergence\"; 0.9 \"seems "
+        "to yield the best learning speeds\" while \"even lower values ... do not noticeably "
+        "decrease the learning speed\"",
+        "per-seed AUC; holds when the Welch intervals of κ=0.9 − κ=1 and κ=0.9 − κ=∞ lie above 0 "
+        "(lower κ is not required to be slower: the thesis says it is not noticeably)",
+        [part(f"AUC κ=0.9 − κ={k}", mean_diff(k09, auc(pts[f"kappa={k}"])), low=0)
+         for k in ("1.0", "inf")],
+        ", ".join(f"{k}: AUC {mean_diff(auc(p))}" for k, p in pts.items()),
+        "κ=0.9 no longer has to beat κ = 0.7 and 0.8 (the thesis says they are as fast); Welch "
+        "intervals; 100 seeds"))
     pts = by_label("reaching_sigma_mu")
-    fin = {k: final(p) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, final {fmt(fin[k])}" for k, p in pts.items())
-    spread = max(fin.values()) - min(fin.values())
-    out.append(row("reaching", "the spread Σ_μ of the initial option means has a negligible "
-                   "overall effect (final returns within 0.1)", ours, spread <= 0.1))
+    labels = list(pts)
+    out.append(Row(
+        "reaching", "§2.9.2, Fig 2.10a: \"the overall effect of changing [Σ_μ] is negligible\"",
+        f"per-seed final return (last 5 iterations); holds when the Welch interval of the "
+        f"difference of every pair of Σ_μ settings lies inside ±{SIGMA_MU_SAME}",
+        [part(f"final {a} − {c}", mean_diff(final(pts[a]), final(pts[c])), -SIGMA_MU_SAME,
+              SIGMA_MU_SAME) for i, a in enumerate(labels) for c in labels[i + 1:]],
+        ", ".join(f"{k}: AUC {mean_diff(auc(p))}" for k, p in pts.items()),
+        "pairwise ±0.1 interval tests instead of the spread of means; 100 seeds"))
     pts = by_label("reaching_assignment")
     s, hd = pts["assignment=soft"], pts["assignment=hard"]
-    early = {k: float(np.mean(p["metrics"]["reward_eval"][:, :10])) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: mean return it. 1-10 {fmt(early[k])}, final {fmt(final(p))}"
-                     for k, p in pts.items())
-    out.append(row("reaching", "soft assignments beat hard ones asymptotically (hard ones are "
-                   "faster early)", ours, final(s) > final(hd)))
+    out.append(Row(
+        "reaching", "§2.9.2, Fig 2.10b: soft assignments \"did indeed improve asymptotic learning "
+        "performance but [were] slower in the early stages\"",
+        "per-seed final return (last 5 iterations) and early return (mean of iterations 1-10); "
+        "holds when the Welch intervals of final soft − hard and early hard − soft lie above 0",
+        [part("final soft − hard", mean_diff(final(s), final(hd)), low=0),
+         part("early hard − soft", mean_diff(early(hd), early(s)), low=0)],
+        note="the early part is now tested too; Welch intervals; 100 seeds"))
     pts = by_label("reaching_blocking")
-    rec = {k: float(np.mean(per_seed_final(p) > -0.5)) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: {v:.0%} of seeds recover (final return > -0.5)" for k, v in rec.items())
-    out.append(row("reaching", "after blocking at iteration 30, about half the 1-option trials "
-                   "fail to recover; more options recover more", ours,
-                   0.2 <= 1 - rec["1 option"] <= 0.8 and rec["20 options"] > rec["1 option"]))
+    rec = {k: final(p) > RECOVERED for k, p in pts.items()}
+    out.append(Row(
+        "reaching", "§2.9.2, Fig 2.11b: after blocking at iteration 30 \"with only one option, the "
+        "agent cannot recover in about half the trials. Using more options increases the "
+        "likelihood\" of recovering",
+        f"a trial recovers when its final return (last 5 iterations) exceeds {RECOVERED}; holds "
+        f"when the Wilson interval of the 1-option failure share lies inside "
+        f"{ABOUT_HALF[0]:.0%}-{ABOUT_HALF[1]:.0%} ('about half') and the Newcombe intervals of "
+        f"recovery 5 − 1 and 20 − 1 options lie above 0",
+        [part("1 option fails", share(~rec["1 option"]), *ABOUT_HALF),
+         part("recovery 5 − 1 options", share_diff(rec["5 options"], rec["1 option"]), low=0),
+         part("recovery 20 − 1 options", share_diff(rec["20 options"], rec["1 option"]), low=0)],
+        note="Wilson/Newcombe intervals; 100 seeds; pruning off"))
     return out
 
 
-# ---------------------------------------------------------------- §2.9.1, §2.9.3-2.9.5
+# ---------------------------------------------------------------- §2.9.1 arm, §2.9.3-2.9.5
 
-
-def seeds_above(point, threshold, metric="reward_eval", last=5):
-    return float(np.mean(per_seed_final(point, metric, last) > threshold))
-
-
-def check_viapoint():
-    from hireps_envs.viapoint import VIA_POINTS
-
-    pts = by_label("viapoint_seq")
-    seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
-    # distinct (via point at 0.5 s, via point at 1.0 s) pairs the active options' goals aim at
-    mean = seq["metrics"]["option_mean"][:, -1]  # (S, K, O, da); goal = last entry
-    active = seq["metrics"]["option_active"][:, -1]  # (S, K, O)
-    near = [np.argmin(np.abs(mean[:, k, :, -1, None] - np.asarray(VIA_POINTS[2 * k + 1])), axis=-1)
-            for k in range(2)]
-    counts = [len({(a, b) for a, ok_a in zip(near[0][i], active[i, 0]) if ok_a
-                   for b, ok_b in zip(near[1][i], active[i, 1]) if ok_b}) for i in range(len(mean))]
-    ours = (f"time-indexed: AUC {fmt(auc(seq))}, final {fmt(final(seq))}; episodic: AUC "
-            f"{fmt(auc(epi))}, final {fmt(final(epi))}; via-point pairs (0.5 s, 1.0 s) aimed at by "
-            f"active options: {np.mean(counts):.1f} of 6 on average")
-    return [row("viapoint-seq", "time-indexed HiREPS learns faster and to a higher final reward "
-                "than episodic HiREPS; several (not all) solutions found", ours,
-                auc(seq) > auc(epi) and final(seq) > final(epi) and 1 < np.mean(counts) < 6)]
-
-
-def check_hockey():
-    pts = by_label("hockey")
-    seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
-    zone = float(np.mean(seq["metrics"]["final_reward"][:, -5:]))
-    episodes = seq["metrics"]["reward"].shape[1] * 30
-    ours = (f"after {episodes} episodes: time-indexed: final mean-policy return {fmt(final(seq))} (zone reward of its "
-            f"samples {fmt(zone)}), AUC {fmt(auc(seq))}; episodic 42-D: final {fmt(final(epi))}, "
-            f"AUC {fmt(auc(epi))} (returns = zone reward − Σ per-strike miss distance)")
-    return [row("hockey", "sequencing reaches ≈2.3 mean reward after 1500 episodes; episodic "
-                "(42-D) ≈1.4", ours, final(seq) > final(epi) + 0.5 and final(seq) >= 1.8)]
-
-
-UPRIGHT = 400.0  # reward_eval_end above this: upright within ~0.2 rad and nearly still
-
-
-def check_pendulum_options():
-    out = []
-    pts = by_label("pendulum_options")
-    up = {k: seeds_above(p, UPRIGHT, "reward_eval_end") for k, p in pts.items()}
-    ours = "; ".join(f"{k}: {up[k]:.0%} of seeds upright at the end, AUC {fmt(auc(p))}, final "
-                     f"{fmt(final(p))}" for k, p in pts.items())
-    one, five, ten = (pts[f"{n} sub-polic{'y' if n == 1 else 'ies'}"] for n in (1, 5, 10))
-    out.append(row("pendulum-inf", "1 linear sub-policy fails; 5 learn the swing-up; 10 no "
-                   "better than 5 (upright = mean reward > 400 over the evaluation's last fifth)",
-                   ours, up["1 sub-policy"] <= 0.2 and up["5 sub-policies"] >= 0.7
-                   and final(ten) <= final(five) + 0.1 * abs(final(five))))
-    return out
-
-
-def check_pendulum_hold():
-    out = []
-    pts = by_label("pendulum_hold")
-    a = {k: auc(p) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: AUC {fmt(v)}, upright {seeds_above(pts[k], UPRIGHT, 'reward_eval_end'):.0%}"
-                     for k, v in a.items())
-    out.append(row("pendulum-inf", "holding each decision for d > 1 control steps learns faster "
-                   "up to d = 5; d > 5 is worse", ours,
-                   a["d=1"] < a["d=3"] < a["d=5"] and a["d=10"] < a["d=5"]))
-    return out
-
-
-def check_pendulum_kmeans():
-    out = []
-    pts = by_label("pendulum_kmeans")
-    up = {k: seeds_above(p, UPRIGHT, "reward_eval_end") for k, p in pts.items()}
-    ours = "; ".join(f"{k}: AUC {fmt(auc(p))}, upright {up[k]:.0%}" for k, p in pts.items())
-    learned = pts["learned gating, 5 options"]
-    kmeans = {k: p for k, p in pts.items() if k.startswith("K-means")}
-    out.append(row("pendulum-inf", "a constant K-means gating fails even with 100 options; "
-                   "the learned gating with 5 options is better", ours,
-                   all(auc(p) < auc(learned) for p in kmeans.values())
-                   and up["K-means gating, 100 options"] < 0.5))
-    return out
-
-
-def check_pendulum_flat():
-    out = []
-    pts = by_label("pendulum_flat")
-    h, f = pts["HiREPS, 5 linear sub-policies"], pts["flat policy on squared features"]
-    early = {k: float(np.mean(p["metrics"]["reward_eval"][:, :10])) for k, p in pts.items()}
-    ours = "; ".join(f"{k}: mean return it. 1-10 {fmt(early[k])}, final {fmt(final(p))}"
-                     for k, p in pts.items())
-    out.append(row("pendulum-inf", "a flat non-linear policy learns faster at first but ends "
-                   "lower", ours, early["flat policy on squared features"]
-                   > early["HiREPS, 5 linear sub-policies"] and final(f) < final(h)))
-    return out
-
-
-BALANCED = -0.045  # per-decision reward: ball within ~3 cm of a goal, nearly still
-
-
-def check_ball_beam():
-    p = by_label("ball_beam")["ball_beam"]
-    at30 = p["metrics"]["reward_eval_end"][:, 9]  # after 10 iterations × 3 rollouts
-    ours = (f"after 30 rollouts (10 iterations) {np.mean(at30 > BALANCED):.0%} of seeds balance "
-            f"the ball at a goal (reward > {BALANCED} per decision over the evaluation's last "
-            f"fifth; median {fmt(float(np.median(at30)))}); final {fmt(final(p, 'reward_eval_end'))}")
-    return [row("ball-beam", "learns the task within 30 episodes in all trials", ours,
-                bool(np.all(at30 > BALANCED)))]
+ALL = 0.8  # "in all trials": a success rate above 80 % (Wilson interval above it)
 
 
 def winding_directions(task, means, active):
     """Per seed: the set of winding directions (+1 right, -1 left) of the active
     options' mean strikes, by simulating each mean (`TetherballArm.outcome`)."""
-    import jax
 
     @jax.jit
     def direction(action):
@@ -364,38 +503,197 @@ def winding_directions(task, means, active):
 def check_tetherball_arm():
     pts = by_label("tetherball_arm")
     h, r = pts["HiREPS"], pts["REPS"]
-    wound = {k: seeds_above(p, 0.0) for k, p in pts.items()}
+    k = 100
     m = h["metrics"]
-    dirs = winding_directions(registry.make("tetherball-arm"), m["option_mean"][:, -1],
-                              m["option_active"][:, -1])
-    both = float(np.mean([d == {-1, 1} for d in dirs]))
-    ours = (f"after {m['reward'].shape[1]} iterations: HiREPS: wound in {wound['HiREPS']:.0%} of "
-            f"seeds (final mean-policy return > 0), "
-            f"winding directions of the active options' means per seed "
-            f"{[sorted(d) for d in dirs]} (both in {both:.0%}), AUC {fmt(auc(h))}, final "
-            f"{fmt(final(h))}; REPS: wound in {wound['REPS']:.0%}, AUC {fmt(auc(r))}, final "
-            f"{fmt(final(r))}")
-    return [row("tetherball-arm", "after 100 iterations the ball winds around in 5/5 trials; "
-                "left and right modes both present; HiREPS learns faster than REPS, same asymptote",
-                ours, wound["HiREPS"] == 1.0 and both > 0.5 and auc(h) > auc(r))]
+    dirs = winding_directions(registry.make("tetherball-arm"), at(h, "option_mean", k),
+                              at(h, "option_active", k))
+    both = np.array([d == {-1, 1} for d in dirs])
+    tol = 0.1 * abs(final(h).mean())
+    return [Row(
+        "tetherball-arm", "§2.9.1, Fig 2.6: \"after 100 iterations the robot has learned to wind the "
+        "ball around the pole in 5/5 trials\"; sub-policies for the left and the right mode in all "
+        "trials; HiREPS faster than REPS, same asymptotic reward",
+        f"at iteration {k}: wound = the mean policy's return > 0, both modes = the active options' "
+        f"mean strikes wind both ways; 'all trials' = Wilson interval above {ALL:.0%}; faster = "
+        f"Welch interval of AUC HiREPS − REPS above 0; same asymptote = Welch interval of the "
+        f"final (last 5 iterations) difference inside ±10 % of HiREPS' final return",
+        [part(f"HiREPS wound at it. {k}", share(at(h, "reward_eval", k) > 0), low=ALL),
+         part(f"both directions at it. {k}", share(both), low=ALL),
+         part("AUC HiREPS − REPS", mean_diff(auc(h), auc(r)), low=0),
+         part("final HiREPS − REPS", mean_diff(final(h), final(r)), -tol, tol)],
+        f"{m['reward'].shape[1]} iterations; REPS wound at it. {k} in "
+        f"{share(at(r, 'reward_eval', k) > 0)}",
+        "config back to 100 iterations (thesis), 30 seeds; the same-asymptote part is now tested")]
+
+
+def check_viapoint():
+    from hireps_envs.viapoint import VIA_POINTS
+
+    pts = by_label("viapoint_seq")
+    seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
+    # distinct (via point at 0.5 s, via point at 1.0 s) pairs the active options' goals aim at
+    mean = seq["metrics"]["option_mean"][:, -1]  # (S, K, O, da); goal = last entry
+    active = seq["metrics"]["option_active"][:, -1]  # (S, K, O)
+    near = [np.argmin(np.abs(mean[:, k, :, -1, None] - np.asarray(VIA_POINTS[2 * k + 1])), axis=-1)
+            for k in range(2)]
+    counts = [len({(a, b) for a, ok_a in zip(near[0][i], active[i, 0]) if ok_a
+                   for b, ok_b in zip(near[1][i], active[i, 1]) if ok_b}) for i in range(len(mean))]
+    return [Row(
+        "viapoint-seq", "§2.9.3, Fig 2.12: time-indexed HiREPS learns faster and reaches "
+        "\"higher quality final policies\" than episodic HiREPS; \"several but not all possible "
+        "solutions\" found",
+        "per-seed AUC and final return (last 5 iterations) of the mean policy; solutions = distinct "
+        "(via point at 0.5 s, via point at 1.0 s) pairs the active options' goals aim at, at the "
+        "end; holds when the Welch intervals of AUC and final time-indexed − episodic lie above 0 "
+        "and the t interval of the mean solution count inside (1, 6)",
+        [part("AUC time-indexed − episodic", mean_diff(auc(seq), auc(epi)), low=0),
+         part("final time-indexed − episodic", mean_diff(final(seq), final(epi)), low=0),
+         part("solutions of 6", mean_diff(counts), 1, 6)],
+        note="Welch/t intervals; pruning off; 30 seeds")]
+
+
+HOCKEY_LEVEL = (1.8, 2.8)  # "reached an average reward of 2.3": within ±0.5
+
+
+def check_hockey():
+    pts = by_label("hockey")
+    seq, epi = pts["time-indexed HiREPS"], pts["episodic HiREPS"]
+    episodes = seq["metrics"]["reward"].shape[1] * 30
+    return [Row(
+        "hockey", "§2.9.3, Fig 2.14: \"our method reached an average reward of 2.3 after learning for "
+        "1500 episodes ... a clear improvement in comparison to the episodic setup, which reached "
+        "1.4\"",
+        f"final return (last 5 iterations) of the mean policy (zone reward − Σ per-strike miss "
+        f"distance); holds when the Welch interval of time-indexed − episodic lies above 0 and the "
+        f"t interval of the time-indexed level inside {HOCKEY_LEVEL}",
+        [part("final time-indexed − episodic", mean_diff(final(seq), final(epi)), low=0),
+         part("time-indexed level", mean_diff(final(seq)), *HOCKEY_LEVEL)],
+        f"after {episodes} episodes; episodic level {mean_diff(final(epi))}; zone reward of the "
+        f"time-indexed samples {mean_diff(final(seq, 'final_reward'))}",
+        "config back to 1500 episodes (50 iterations × 30, thesis), 30 seeds, pruning off; "
+        "interval tests")]
+
+
+UPRIGHT = 400.0  # reward_eval_end above this: upright within ~0.2 rad and nearly still
+NO_BETTER = 50.0  # pendulum: "does not improve": 10 options at most 50 (a tenth of the 500 scale) above 5
+
+
+def upright(point):
+    return final(point, "reward_eval_end") > UPRIGHT
+
+
+def check_pendulum():
+    out = []
+    pts = by_label("pendulum_options")
+    one, five, ten = (pts[f"{n} sub-polic{'y' if n == 1 else 'ies'}"] for n in (1, 5, 10))
+    out.append(Row(
+        "pendulum-inf", "§2.9.4, Fig 2.16a: \"one linear sub-policy is insufficient to learn this "
+        "task. With five sub-policies the robot is able to learn the task, with ten sub-policies "
+        "the asymptotic performance does not improve anymore\"",
+        f"upright = mean reward > {UPRIGHT:.0f} over the last fifth of the evaluation rollouts, "
+        f"averaged over the last 5 iterations; holds when the Wilson interval of the upright share "
+        f"lies below 50 % for 1 and above 50 % for 5 sub-policies, and the Welch interval of the "
+        f"final return 10 − 5 below {NO_BETTER:.0f}",
+        [part("1 sub-policy upright", share(upright(one)), high=0.5),
+         part("5 sub-policies upright", share(upright(five)), low=0.5),
+         part("final 10 − 5", mean_diff(final(ten), final(five)), high=NO_BETTER)],
+        ", ".join(f"{k}: AUC {mean_diff(auc(p))}" for k, p in pts.items()),
+        "Wilson/Welch intervals; pruning off; 30 seeds"))
+    pts = by_label("pendulum_hold")
+    a = {d: auc(pts[f"d={d}"]) for d in (1, 3, 5, 10)}
+    out.append(Row(
+        "pendulum-inf", "§2.9.4, Fig 2.16b: \"activating a sub-policy for multiple time steps "
+        "increases the speed of learning. If a sub-policy stays active for more than five time "
+        "steps, the performance decreases\"",
+        "per-seed AUC for d = 1, 3, 5, 10 control steps per decision; holds when the Welch "
+        "intervals of d=3 − d=1, d=5 − d=3 and d=5 − d=10 lie above 0",
+        [part("AUC d=3 − d=1", mean_diff(a[3], a[1]), low=0),
+         part("AUC d=5 − d=3", mean_diff(a[5], a[3]), low=0),
+         part("AUC d=5 − d=10", mean_diff(a[5], a[10]), low=0)],
+        ", ".join(f"d={d}: upright {share(upright(pts[f'd={d}']))}" for d in a),
+        "Welch intervals; pruning off; 30 seeds"))
+    pts = by_label("pendulum_kmeans")
+    learned = pts["learned gating, 5 options"]
+    kmeans = {k: p for k, p in pts.items() if k.startswith("K-means")}
+    out.append(Row(
+        "pendulum-inf", "§2.9.4, Fig 2.17: \"even with 100 options the constant gating did not allow "
+        "to learn this task successfully\" and is \"outperformed by the learned approach which uses "
+        "only five options\"",
+        "per-seed AUC; upright as above; holds when the Welch interval of AUC learned − each "
+        "K-means gating lies above 0 and the Wilson interval of the upright share with 100 K-means "
+        "options below 50 %",
+        [*(part(f"AUC learned − {k}", mean_diff(auc(learned), auc(p)), low=0)
+           for k, p in kmeans.items()),
+         part("K-means 100 upright", share(upright(pts["K-means gating, 100 options"])), high=0.5)],
+        ", ".join(f"{k}: upright {share(upright(p))}" for k, p in pts.items()),
+        "Welch/Wilson intervals; pruning off; 30 seeds (was 5)"))
+    pts = by_label("pendulum_flat")
+    h, f = pts["HiREPS, 5 linear sub-policies"], pts["flat policy on squared features"]
+    out.append(Row(
+        "pendulum-inf", "§2.9.4, Fig 2.18: \"while the non-linear flat policy initially learned faster "
+        "than the HiREPS, the average asymptotic performance of the HiREPS was higher\"",
+        "per-seed early return (mean of iterations 1-10) and final return (last 5 iterations); "
+        "holds when the Welch intervals of early flat − HiREPS and final HiREPS − flat lie above 0",
+        [part("early flat − HiREPS", mean_diff(early(f), early(h)), low=0),
+         part("final HiREPS − flat", mean_diff(final(h), final(f)), low=0)],
+        note="Welch intervals; pruning off; 30 seeds"))
+    return out
+
+
+BALANCED = -0.045  # per-decision reward: ball within ~3 cm of a goal, nearly still
+
+
+def check_ball_beam():
+    p = by_label("ball_beam")["ball_beam"]
+    k = 10  # 30 rollouts at 3 per iteration
+    return [Row(
+        "ball-beam", "§2.9.5, Fig 2.19: \"the robot was able to learn this task within 30 episodes "
+        "in all three trials\"",
+        f"after 30 rollouts (iteration {k}) a trial balances when the mean policy's reward per "
+        f"decision over the evaluation's last fifth exceeds {BALANCED}; holds when the Wilson "
+        f"interval of the balancing share lies above {ALL:.0%} ('all trials')",
+        [part(f"balanced at it. {k}", share(at(p, "reward_eval_end", k) > BALANCED), low=ALL)],
+        f"median at it. {k} {fmt(float(np.median(at(p, 'reward_eval_end', k))))}; final "
+        f"{mean_diff(final(p, 'reward_eval_end'))}",
+        "Wilson interval; pruning off; 30 seeds")]
 
 
 CHECKS = {
     "bimodal": (check_bimodal, ["bimodal"]),
     "puddle": (check_puddle, ["puddle"]),
-    "tetherball": (check_tetherball, ["tetherball_planar", "tetherball_planar_nocontext"]),
+    "tetherball-planar": (check_tetherball, ["tetherball_planar", "tetherball_planar_nocontext"]),
     "reaching": (check_reaching, ["reaching_baselines", "reaching_kappa", "reaching_sigma_mu",
                                   "reaching_assignment", "reaching_blocking"]),
-    "tetherball_arm": (check_tetherball_arm, ["tetherball_arm"]),
-    "viapoint": (check_viapoint, ["viapoint_seq"]),
+    "tetherball-arm": (check_tetherball_arm, ["tetherball_arm"]),
+    "viapoint-seq": (check_viapoint, ["viapoint_seq"]),
     "hockey": (check_hockey, ["hockey"]),
-    "pendulum options": (check_pendulum_options, ["pendulum_options"]),
-    "pendulum hold": (check_pendulum_hold, ["pendulum_hold"]),
-    "pendulum K-means": (check_pendulum_kmeans, ["pendulum_kmeans"]),
-    "pendulum flat": (check_pendulum_flat, ["pendulum_flat"]),
-    "ball_beam": (check_ball_beam, ["ball_beam"]),
+    "pendulum-inf": (check_pendulum, ["pendulum_options", "pendulum_hold", "pendulum_kmeans",
+                                      "pendulum_flat"]),
+    "ball-beam": (check_ball_beam, ["ball_beam"]),
+}
+ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4}
+
+
+# ---------------------------------------------------------------- sensitivity sweeps
+
+
+def bimodal_measures(point):
+    return [f"both goals at it. {k}: {share(goals_held(point, k) == 2)}" for k in QUICKLY]
+
+
+def puddle_measures(point):
+    return ([f"both modes at it. {k}: {share(puddle_modes(point, k))}" for k in PUDDLE_AT]
+            + [f"AUC {mean_diff(auc(point))}"])
+
+
+SENSITIVITY = {
+    "bimodal_sensitivity": ("bimodal, bounded HiREPS: samples per iteration, forced samples per "
+                            "option (§2.8.1), pruning and κ", bimodal_measures),
+    "puddle_sensitivity": ("puddle, bounded HiREPS: κ and pruning", puddle_measures),
 }
 
+
+# ---------------------------------------------------------------- report
 
 # What each thesis figure shows, as plots.plot_runs keywords; default: the mean
 # policy's reward against iterations, mean ± std over seeds.
@@ -409,35 +707,110 @@ FIGURES = {
     **{n: {"metrics": REWARD + ["reward_eval_end"]}  # Figs 2.16-2.18 (the claims' upright test)
        for n in ("pendulum_options", "pendulum_hold", "pendulum_kmeans", "pendulum_flat")},
 }
-FIGURES.update({n: {"metrics": REWARD} for n in EXPERIMENTS if n not in FIGURES})
+
+MECHANISM = """\
+### Pruning and the random walk of the gating shares
+
+Once two sub-policies sit on two equally good modes, nothing in the data prefers
+one of them, yet every update still spends the whole KL budget ε: the weights
+re-rank samples by noise, and the gating shares p(o) refitted to them move at
+random from iteration to iteration. Without pruning this walk is harmless (an
+option with a tiny share still gets its forced samples, §2.8.1, and stays on its
+mode); with the deletion rule p(o) < 1e-4 of §2.8.1 the threshold is absorbing:
+the first time a share touches it, the option is deleted although it sits on its
+own mode. `tests/test_pruning_walk.py` shows it on the bimodal bandit with both
+options started on their goals: the same seeds lose an option exactly when the
+unpruned walk first touches 1e-4. The thesis prunes only in the experiments where
+it reports sub-policy counts (the tetherball rows, §2.8.1, Fig 2.5c); every
+other config here sets `algorithm.prune_threshold = 0` (no pruning), and the
+sensitivity sweeps below show the effect of pruning on the bimodal and puddle
+tasks."""
+
+VERDICTS = """\
+Verdicts: each part of a check is an interval test of a 95 % interval (proportions of
+seeds: Wilson score interval; differences of proportions: Newcombe's hybrid score
+interval; means and differences of per-seed means: Student / Welch t interval). A part
+holds when its whole interval lies on the claimed side of the bound, does not hold when
+none of it does, and is not decided otherwise; a row holds when all parts hold and does
+not hold when any part does not. The numbers in "ours" are estimate [95 % interval]."""
+
+
+def previous_verdicts(path: Path) -> dict:
+    """(experiment, n-th row of it) → verdict, from the table of an earlier report."""
+    out, counter = {}, {}
+    lines = _read(path).splitlines()
+    if not any(line.startswith("| experiment |") for line in lines):
+        return out
+    start = next(i for i, line in enumerate(lines) if line.startswith("| experiment |")) + 2
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split(" | ")]
+        exp = cells[0]
+        counter[exp] = counter.get(exp, 0) + 1
+        out[(exp, counter[exp])] = cells[-1]
+    return out
+
+
+def changes(rows, previous) -> list[str]:
+    if not previous:
+        return ["No earlier report to compare with."]
+    counter, lines, same = {}, [], 0
+    for r in rows:
+        counter[r.exp] = counter.get(r.exp, 0) + 1
+        old = previous.get((r.exp, counter[r.exp]))
+        if old == r.verdict:
+            same += 1
+        else:
+            why = f" ({r.note})" if r.note else ""
+            lines.append(f"- {r.exp} #{counter[r.exp]}: {old or 'new row'} → {r.verdict}{why}")
+    return lines + [f"- {same} row(s) keep their verdict."]
 
 
 def _read(path: Path) -> str:
     return path.read_text() if path.exists() else ""
 
 
+def complete(name):
+    return '"complete"' in _read(RESULTS / name / "record.json")
+
+
 def write_report():
-    rows, figures, records = [], [], {}
+    previous = previous_verdicts(DOCS / "RESULTS.md")
+    rows, records = [], {}
     for key, (check, names) in CHECKS.items():
-        if not all('"complete"' in _read(RESULTS / n / "record.json") for n in names):
-            rows.append(row(key, "(not run)", "no saved run in results/", None))
+        if not all(complete(n) for n in names):
+            rows += [Row(key, "(not run)", "", [], "no saved run in the results folder")
+                     ] * ROWS_PER_CHECK.get(key, 1)
             continue
         rows.extend(check())
-        for n in names:
-            plots.plot_runs([RESULTS / n], DOCS / "figures" / f"{n}.png", **FIGURES.get(n, {}))
-            figures.append(n)
-            records[n] = store.load_run_record(RESULTS / n)
+        records.update({n: store.load_run_record(RESULTS / n) for n in names})
+    sensitivity = [n for n in SENSITIVITY if complete(n)]
+    records.update({n: store.load_run_record(RESULTS / n) for n in sensitivity})
+    figures = list(records)
+    for n in figures:
+        plots.plot_runs([RESULTS / n], DOCS / "figures" / f"{n}.png",
+                        **FIGURES.get(n, {"metrics": REWARD}))
+    shortened = [f"{n} ({iterations_of(n)} of {load_config(n).iterations} iterations)"
+                 for n in records if iterations_of(n) != load_config(n).iterations]
     env = next(iter(records.values()), {})
+    counts = {v: sum(r.verdict == v for r in rows) for v in (HOLDS, FAILS, UNDECIDED, NOT_RUN)}
     lines = [
         "# Reproduction of the thesis' HiREPS experiments (chapter 2)",
         "",
         "Generated by `make reproduce` (`.venv/bin/python scripts/reproduce.py`) from the saved",
         "runs in `results/` (`--report` rewrites this page and its figures from them); do not",
         "edit by hand. Each claim is the thesis' own (C. Daniel, *Learning Hierarchical Policies "
-        "from Human Ratings*, TU Darmstadt 2016; the list with the setups is `docs/CLAIMS.md`); \"ours\" is",
-        "measured on the return of the exploration-free (mean) policy unless stated. AUC is the",
-        "mean over all iterations and seeds of that return (higher learns faster).",
+        "from Human Ratings*, TU Darmstadt 2016; the list with the setups is `docs/CLAIMS.md`), "
+        "quoted with its section and figure; \"check\" says when and what is counted. Returns are "
+        "those of the exploration-free (mean) policy unless stated; AUC is the per-seed mean over "
+        "all iterations of that return (higher learns faster).",
         "",
+    ]
+    if shortened:
+        lines += ["**Shortened runs — these numbers do not test the thesis' settings:** "
+                  + "; ".join(shortened) + ". A check at a later iteration uses the last one.", ""]
+    lines += [
         f"- Machine: {env.get('host', {}).get('cpu', '?')}, {env.get('host', {}).get('cpus', '?')} "
         f"cores, device {env.get('device', {}).get('kind', '?')}",
         "- Seeds per point (0..n-1): " + "; ".join(
@@ -446,14 +819,33 @@ def write_report():
         f"- Commit(s): {', '.join(sorted({r.get('commit', '?') for r in records.values()}))}",
         f"- jax {env.get('versions', {}).get('jax', '?')}, total wall time "
         f"{sum(r.get('wall_time_s', 0) for r in records.values()):.0f} s",
+        "- " + ", ".join(f"{n} {v}" for v, n in counts.items()) + f" of {len(rows)} claims",
         "",
-        "| experiment | thesis claim | ours | holds |",
-        "|---|---|---|---|",
+        "## Changes since the previous report",
+        "",
+        *changes(rows, previous),
+        "",
+        VERDICTS,
+        "",
+        "| experiment | thesis claim | check | ours | verdict |",
+        "|---|---|---|---|---|",
+        *(f"| {r.exp} | {r.claim} | {r.check} | {r.ours} | {r.verdict} |" for r in rows),
+        "",
+        MECHANISM,
+        "",
+        "## Sensitivity sweeps (settings the thesis leaves open)",
+        "",
     ]
-    for r in rows:
-        verdict = {True: "holds", False: "does not hold", None: "not run"}[r["holds"]]
-        lines.append(f"| {r['exp']} | {r['claim']} | {r['ours']} | {verdict} |")
-    lines += ["", "## Learning curves (mean ± std over seeds)", ""]
+    for n in SENSITIVITY:
+        what, measures = SENSITIVITY[n]
+        lines += [f"### {n}: {what}", ""]
+        if n not in sensitivity:
+            lines += ["not run", ""]
+            continue
+        lines += ["| point | measured |", "|---|---|"]
+        lines += [f"| {lab} | {'; '.join(measures(p))} |" for lab, p in by_label(n).items()]
+        lines.append("")
+    lines += ["## Learning curves (mean ± std over seeds)", ""]
     for n in figures:
         lines += [f"### {n}", "", f"![{n}](figures/{n}.png)", ""]
     store.atomic_write_bytes(DOCS / "RESULTS.md", ("\n".join(lines) + "\n").encode())
@@ -461,13 +853,20 @@ def write_report():
 
 
 def main():
+    global RESULTS, DOCS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--report", action="store_true", help="only rewrite the report")
     parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these")
     parser.add_argument("--seeds", type=int, default=None, help="default: each config's")
+    parser.add_argument("--iterations", type=int, default=None,
+                        help="shorten every run (smoke checks; the report says so)")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="folder of the saved runs")
+    parser.add_argument("--docs", type=Path, default=DOCS,
+                        help="folder of RESULTS.md (its earlier table gives the verdict changes)")
     args = parser.parse_args()
+    RESULTS, DOCS = args.results.resolve(), args.docs.resolve()
     if not args.report:
-        run_all(args.only or list(EXPERIMENTS), args.seeds)
+        run_all(args.only or list(EXPERIMENTS), args.seeds, args.iterations)
     write_report()
 
 
