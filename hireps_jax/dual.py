@@ -408,7 +408,7 @@ def _optimal(problem: DualProblem, eta, xi, theta, l2):
 
 def solve(
     problem: DualProblem,
-    solver: str = "optax",
+    solver: str = "newton",
     maxiter: int = 200,
     tol: float = 1e-5,
     entropy: bool = True,
@@ -422,10 +422,10 @@ def solve(
     drift towards η → 0, ‖θ‖ → ∞ (a sample-based model lets V explain the
     returns sample by sample); a small ridge keeps the minimum interior.
 
-    `solver` is static: "optax" (optax.lbfgs on log η and a logistic ξ; the
-    default), "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ) or "newton" (damped
-    projected Newton on log η, log ξ, θ with a fixed trip count, so a vmapped
-    batch never waits for its slowest problem; `_minimise_newton`);
+    `solver` is static: "newton" (the default: damped projected Newton on
+    log η, ξ, θ with a fixed trip count, so a vmapped batch never waits for its
+    slowest problem; `_minimise_newton`), "optax" (optax.lbfgs on log η and a
+    logistic ξ) or "lbfgsb" (jaxopt.LBFGSB with bounds on η, ξ);
     docs/DUAL_SOLVERS.md compares them (scripts/compare_dual_solvers.py).
 
     The entropy bound can be infeasible within the KL bound (options that

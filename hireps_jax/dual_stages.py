@@ -60,7 +60,7 @@ def _standardise(problem: StagedProblem):
 
 def solve(
     problem: StagedProblem,
-    solver: str = "optax",
+    solver: str = "newton",
     maxiter: int = 300,
     tol: float = 1e-5,
     entropy: bool = True,

@@ -88,7 +88,7 @@ class HiREPS:
     gating_l2: float = 1e-4
     gating_iters: int = 30
     init_mean: tuple[float, ...] | None = None
-    solver: str = "optax"
+    solver: str = "newton"
     solver_maxiter: int = 200
     solver_tol: float = 1e-5
     value_l2: float = 0.0

@@ -429,7 +429,7 @@ RUNNER = {  # dual -> (config file, variant, iterations)
 }
 
 
-def runner_rates(seeds: int, solvers=tuple(dual.SOLVERS)) -> list[dict]:
+def runner_rates(seeds: int, solvers=tuple(dual.SOLVERS), configs: Path = ROOT / "configs") -> list[dict]:
     """Per (dual, solver): the fraction of (seed, iteration[, stage]) updates that fell
     back to the KL-only weights (`entropy_fallback`) in real runs, and the wall
     time of the run after compilation (all seeds in one vmapped block)."""
@@ -438,7 +438,7 @@ def runner_rates(seeds: int, solvers=tuple(dual.SOLVERS)) -> list[dict]:
     out = []
     for label, (file, variant, iterations) in RUNNER.items():
         for solver in solvers:
-            cfg = config.load(ROOT / "configs" / file, {"algorithm.solver": solver})
+            cfg = config.load(configs / file, {"algorithm.solver": solver})
             cfg = config.variants(cfg)[variant]
             exp = build.experiment(cfg)
             hp = build.hyperparameters(cfg, exp.learner)
@@ -611,11 +611,13 @@ def main(argv=None):
                     help="only measure the in-runner fallback rates, save them to JSON")
     ap.add_argument("--runner-saved", type=Path, nargs="*", default=[], metavar="JSON",
                     help="in-runner rates saved by --runner-only (other commits or devices)")
+    ap.add_argument("--configs", type=Path, default=ROOT / "configs",
+                    help="where the runner rates' configs are (e.g. an earlier commit's)")
     ap.add_argument("--commit", default=None,
                     help="the commit of the code measured, where git cannot tell (a copy)")
     args = ap.parse_args(argv)
     if args.runner_only is not None:
-        rows = runner_rates(args.runner_seeds or 10)
+        rows = runner_rates(args.runner_seeds or 10, configs=args.configs)
         for r in rows:
             r.update(commit=args.commit or _git_commit(), jax=jax.__version__)
         write_atomic(args.runner_only, json.dumps(rows, indent=1))
@@ -694,7 +696,7 @@ def main(argv=None):
     meta["compile_seconds"] = dict(COMPILE_SECONDS)
     meta["runner_tables"] = [json.loads(f.read_text()) for f in args.runner_saved]
     if args.runner_seeds > 0:
-        measured = runner_rates(args.runner_seeds)
+        measured = runner_rates(args.runner_seeds, configs=args.configs)
         for r in measured:
             r.update(commit=meta["commit"], jax=jax.__version__)
         meta["runner_tables"].append(measured)

@@ -143,8 +143,10 @@ def test_staged_solution_meets_every_stage_bound(kappa, solver):
 
 
 def test_staged_fallback_when_iterations_run_out():
+    """An iterative solver stopped after one step: every stage falls back (the
+    Newton solver has a fixed trip count and ignores maxiter)."""
     problem = stage_problem(5, kappa=0.45)
-    sol = jit0(functools.partial(dual_stages.solve, maxiter=1))(problem)
+    sol = jit0(functools.partial(dual_stages.solve, solver="optax", maxiter=1))(problem)
     assert bool(np.all(sol.entropy_fallback))
     assert np.all(np.asarray(sol.kl) <= 0.6 + TOL)
     np.testing.assert_allclose(np.asarray(sol.theta), 0.0)
@@ -215,7 +217,7 @@ def test_infinite_fallback_keeps_the_value_function(monkeypatch):
                 it, conv & ~bad)
 
     monkeypatch.setitem(dual.MINIMISERS, "optax", fails_with_entropy)
-    sol = jax.jit(dual.solve)(problem)
+    sol = jax.jit(functools.partial(dual.solve, solver="optax"))(problem)
     assert bool(sol.entropy_fallback) and bool(sol.converged)
     assert abs(float(sol.kl) - 0.5) <= 5 * TOL
     assert np.any(np.abs(np.asarray(sol.theta)) > 1e-3)

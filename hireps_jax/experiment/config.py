@@ -53,7 +53,7 @@ class AlgorithmConfig(_Strict):
     cov_prior: float = Field(1.0, ge=0.0)
     cov_floor: float = Field(1e-8, ge=0.0)
     solver: Literal["optax", "lbfgsb", "newton"] = Field(
-        "optax", description="dual minimiser: optax L-BFGS, jaxopt L-BFGS-B, or fixed-step Newton"
+        "newton", description="dual minimiser: fixed-step Newton, optax L-BFGS, or jaxopt L-BFGS-B"
     )
     solver_maxiter: int = Field(200, ge=1)
     value_features: list[dict[str, Any]] = Field(default_factory=list)
