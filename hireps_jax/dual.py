@@ -192,13 +192,22 @@ def dual_value(problem: DualProblem, eta, xi, theta, theta_next=None):
 
 
 def _standardise(problem: DualProblem):
+    """(R - mean) / std over the valid samples; returns (problem, mean, scale, constant).
+
+    Deviations are taken from one valid sample first, so exactly constant returns give
+    exactly zero (a float32 mean of N equal values is off by a few ulps, and dividing by
+    that std would turn rounding into unit-scale returns). `constant`: no spread, R̃ ≡ 0."""
     m = problem.mask
     n = jnp.sum(m)
-    mean = jnp.sum(problem.rewards * m) / n
-    std = jnp.sqrt(jnp.sum(((problem.rewards - mean) * m) ** 2) / n)
-    scale = jnp.where(std > 1e-12 * (1.0 + jnp.abs(mean)), std, 1.0)
-    rewards = jnp.where(m, (problem.rewards - mean) / scale, 0.0)
-    return problem._replace(rewards=rewards), mean, scale
+    ref = problem.rewards[jnp.argmax(m)]
+    dev = jnp.where(m, problem.rewards - ref, 0.0)
+    shift = jnp.sum(dev) / n
+    mean = ref + shift
+    std = jnp.sqrt(jnp.sum(jnp.where(m, dev - shift, 0.0) ** 2) / n)
+    constant = std <= 1e-12 * (1.0 + jnp.abs(mean))
+    scale = jnp.where(constant, 1.0, std)
+    rewards = jnp.where(m, (dev - shift) / scale, 0.0)
+    return problem._replace(rewards=rewards), mean, scale, constant
 
 
 def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
@@ -206,7 +215,8 @@ def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.flo
     x = (≈log η, logit(ξ / ξ_max), θ); `on` (K,) says where the entropy term is.
 
     Stops on the projected gradient in the original variables (η, ξ, θ), so the
-    tolerance means the same as for the bounded solver (|∂g/∂η| ≈ |KL - ε|).
+    tolerance means the same as for the bounded solver (|∂g/∂η| ≈ |KL - ε|); the
+    verdict `converged` takes that gradient from g itself, not through the map.
     Returns ((η, ξ, θ), iterations, converged).
     """
     k = stages
@@ -249,9 +259,21 @@ def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.flo
         err = raw_error(x, masked(otu.tree_get(state, "grad")))
         return (count == 0) | ((count < maxiter) & (err >= tol) & jnp.isfinite(err))
 
+    def true_error(x):
+        """The same norm from ∇g at (η, ξ, θ) itself: where tanh or the logistic saturate
+        (ξ = 0 or |log η| = LOG_BOUND in float32) the chain rule above reads 0/0 as 0."""
+        eta, xi, theta = unpack(x)
+        g_eta, g_xi, g_theta = jax.grad(value, argnums=(0, 1, 2))(eta, xi, theta)
+        log_eta = jnp.log(eta)
+        low, high = log_eta <= 1e-3 - LOG_BOUND, log_eta >= LOG_BOUND - 1e-3
+        g_eta = jnp.where((low & (g_eta > 0)) | (high & (g_eta < 0)), 0.0, g_eta)
+        at_bound = ((xi < 1e-6) & (g_xi > 0)) | ((xi > 0.999 * XI_MAX) & (g_xi < 0)) | ~on
+        g_xi = jnp.where(at_bound, 0.0, g_xi)
+        return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(g_xi**2) + jnp.sum(g_theta**2))
+
     x, state = jax.lax.while_loop(cond, body, (x0, opt.init(x0)))
-    err = raw_error(x, masked(otu.tree_get(state, "grad")))
-    return unpack(x), otu.tree_get(state, "count"), err < ACCEPT * tol
+    err = true_error(x)
+    return unpack(x), otu.tree_get(state, "count"), jnp.isfinite(err) & (err < ACCEPT * tol)
 
 
 def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
@@ -358,30 +380,34 @@ def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
 MINIMISERS = {"optax": _minimise_optax, "lbfgsb": _minimise_lbfgsb, "newton": _minimise_newton}
 
 
-def _solve_raw(name: str, problem: DualProblem, maxiter, tol, l2=0.0):
+def _solve_raw(name: str, problem: DualProblem, maxiter, tol, l2=0.0, ratios=False):
     """One episodic/infinite-horizon dual minimised by `name`: ((η, ξ, θ), iterations, converged).
-    `l2` adds the ridge (l2/2)‖θ‖² (see `solve`)."""
+    `l2` adds the ridge (l2/2)‖θ‖² (see `solve`). `ratios` (traced bool, R̃ ≡ 0): η is
+    held at 1, so the minimiser finds ξ/η and θ/η, and the result is returned scaled to
+    η = e^-LOG_BOUND (see `solve`)."""
 
     def value(eta, xi, theta):
-        return dual_value(problem, eta[0], xi[0], theta[0]) + 0.5 * l2 * jnp.sum(theta**2)
+        eta = jnp.where(ratios, 1.0, eta[0])
+        return dual_value(problem, eta, xi[0], theta[0]) + 0.5 * l2 * jnp.sum(theta**2)
 
     on = _entropy_on(problem)[None]
     (eta, xi, theta), it, conv = MINIMISERS[name](
         value, 1, problem.phi.shape[1], on, maxiter, tol, problem.rewards.dtype
     )
-    return (eta[0], xi[0], theta[0]), it, conv
+    shrink = jnp.where(ratios, jnp.exp(-LOG_BOUND), 1.0)
+    return (jnp.where(ratios, shrink, eta[0]), xi[0] * shrink, theta[0] * shrink), it, conv
 
 
-def _solve_optax(problem, maxiter, tol, l2=0.0):
-    return _solve_raw("optax", problem, maxiter, tol, l2)
+def _solve_optax(problem, maxiter, tol, l2=0.0, ratios=False):
+    return _solve_raw("optax", problem, maxiter, tol, l2, ratios)
 
 
-def _solve_lbfgsb(problem, maxiter, tol, l2=0.0):
-    return _solve_raw("lbfgsb", problem, maxiter, tol, l2)
+def _solve_lbfgsb(problem, maxiter, tol, l2=0.0, ratios=False):
+    return _solve_raw("lbfgsb", problem, maxiter, tol, l2, ratios)
 
 
-def _solve_newton(problem, maxiter, tol, l2=0.0):
-    return _solve_raw("newton", problem, maxiter, tol, l2)
+def _solve_newton(problem, maxiter, tol, l2=0.0, ratios=False):
+    return _solve_raw("newton", problem, maxiter, tol, l2, ratios)
 
 
 SOLVERS = {"optax": _solve_optax, "lbfgsb": _solve_lbfgsb, "newton": _solve_newton}
@@ -392,6 +418,14 @@ def _bisection_fallback(problem: DualProblem, theta):
     rewards = jnp.broadcast_to(problem.rewards[:, None], problem.valid.shape)
     log_eta, _, kl = _bisect_eta(problem, rewards)
     return jnp.exp(log_eta), jnp.zeros_like(theta), kl <= problem.epsilon + 1e-3
+
+
+def _within_bounds(problem: DualProblem, eta, xi, theta, tol=1e-3):
+    """The weights of eq. 2.16 at (η, ξ, θ) are finite, KL ≤ ε and, where the entropy
+    term is on, -Σ w log p̃ ≤ κ̃ (both within `tol`)."""
+    _, kl, ent, finite = measures(problem, eta, xi, theta)
+    ent_ok = ~_entropy_on(problem) | (ent <= problem.kappa + tol)
+    return finite & (kl <= problem.epsilon + tol) & ent_ok
 
 
 def _kl_only_met(problem: DualProblem, eta, theta, l2):
@@ -439,10 +473,19 @@ def solve(
     function). `entropy=False` (static) skips the entropy term
     altogether (REPS, κ = ∞); with no value features either, η is the only
     variable and is found by bisection on ∂g/∂η = ε - KL (no iterative solver).
+
+    Exactly constant returns (R̃ ≡ 0) make g - R̄ positively homogeneous in (η, ξ, θ):
+    its minimum is the limit η → 0, where only ξ/η and θ/η shape the weights and
+    every bounded parametrisation saturates. The minimiser then holds η at 1 and
+    finds those ratios: the weights closest in KL to q p̃ that meet the entropy bound
+    and the feature matching (every feasible w is optimal; this one changes the
+    policy least). They are reported at η = e^-LOG_BOUND with ξ, θ scaled alike, so
+    eq. 2.16 regenerates them and g ≈ R̄. Whatever the minimiser says, a solve whose
+    weights break KL ≤ ε or the entropy bound does not count as converged.
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown dual solver {solver!r}; allowed: {sorted(SOLVERS)}")
-    std_problem, _, scale = _standardise(problem)
+    std_problem, _, scale, constant = _standardise(problem)
     run = SOLVERS[solver]
     if not entropy:
         std_problem = std_problem._replace(kappa=jnp.float32(jnp.inf))
@@ -456,7 +499,9 @@ def solve(
         eta, xi, theta = jnp.exp(log_eta), jnp.float32(0.0), jnp.zeros((0,))
         iterations, converged = jnp.int32(BISECTION_STEPS), kl0 <= std_problem.epsilon + 1e-3
     else:
-        (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol, l2)
+        (eta, xi, theta), iterations, converged = run(std_problem, maxiter, tol, l2, constant)
+        # a minimiser's verdict is only as good as its map: the weights must meet the bounds
+        converged = converged & _within_bounds(std_problem, eta, xi, theta)
     xi = jnp.where(_entropy_on(std_problem), xi, 0.0)
     fallback = jnp.zeros((), bool)
     if entropy or problem.phi.shape[1] > 0:
@@ -466,7 +511,8 @@ def solve(
             # with successor features θ = 0 would make the weights myopic: solve again
             # without the entropy bound (η, θ)
             kl_only = std_problem._replace(kappa=jnp.float32(jnp.inf))
-            (eta0, _, theta0), it0, conv0 = run(kl_only, maxiter, tol, l2)
+            (eta0, _, theta0), it0, conv0 = run(kl_only, maxiter, tol, l2, constant)
+            conv0 = conv0 & _within_bounds(kl_only, eta0, 0.0, theta0)
             iterations = iterations + jnp.where(fallback, it0, 0)
             # ... and if that fails too, the bisection weights below
             conv0 = conv0 | _kl_only_met(kl_only, eta0, theta0, l2)

@@ -358,6 +358,70 @@ def test_infeasible_entropy_bound_is_raised_to_what_the_kl_bound_allows(name):
         assert abs(float(sol.kl) - pr["eps"]) <= TOL
 
 
+# --- exactly constant returns -------------------------------------------------------------------
+
+
+def scipy_closest_feasible(pr):
+    """min KL(w || q p̃) s.t. -Σ w log p̃ ≤ κ̃, Σ_i w_i φ_i = φ̂ (float64): the dual is
+    g at η = 1 with R ≡ 0 over (ξ, θ), w ∝ p̃^{1+ξ} exp(-θᵀφ)."""
+    zero = dict(pr, R=np.zeros_like(pr["R"]))
+
+    def fun(x):
+        return np_dual(zero, 1.0, x[0], x[1:]), np_grad(zero, 1.0, x[0], x[1:])[1:]
+
+    x0 = np.concatenate([[1.0], np.zeros(pr["phi"].shape[1])])
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B",
+                   bounds=[(0.0, None)] + [(None, None)] * pr["phi"].shape[1],
+                   options=dict(maxiter=20000, ftol=1e-15, gtol=1e-11))
+    return np_terms(zero, 1.0, res.x[0], res.x[1:])[2]
+
+
+@pytest.mark.parametrize("name", SOLVERS)
+@pytest.mark.parametrize("c", [0.0, 0.1, 3.7])
+@pytest.mark.parametrize("frac", [0.5, 0.9])
+def test_constant_returns_meet_the_entropy_bound(name, c, frac):
+    """R ≡ c: every feasible w is optimal and the dual's minimum is the limit η → 0. The
+    solve returns the feasible weights closest to q p̃ (entropy = κ̃ < H_q, KL ≤ ε,
+    features matched), converged, with the bound neither raised nor dropped. (0.1: the
+    float32 mean of 20 copies is off by an ulp; that must not become a unit-scale return.)"""
+    pr = make_problem(4, eps=0.5)
+    h_q = -np.sum(np.exp(pr["lp"]) * pr["lp"]) / N
+    pr["R"], pr["kappa"] = np.full(N, c), frac * h_q
+    sol = solver(name)(to_jax(pr))
+    w = weights(sol)
+    ent = -np.sum(w * pr["lp"])
+    kl = np.sum(w * (np.log(w) + np.log(N) - pr["lp"]))
+    assert bool(sol.converged) and not bool(sol.entropy_fallback)
+    np.testing.assert_allclose(float(sol.kappa), pr["kappa"], rtol=1e-6)
+    assert ent <= pr["kappa"] + TOL and abs(ent - pr["kappa"]) <= TOL
+    assert kl <= pr["eps"] + TOL
+    np.testing.assert_allclose(w.sum(1) @ pr["phi"], pr["phi"].mean(0), atol=TOL)
+    np.testing.assert_allclose(w, scipy_closest_feasible(pr), atol=1e-4)
+    # η at its lower end; (η, ξ, θ) regenerate the weights (eq. 2.16) and g = c in the limit
+    assert float(sol.eta) <= 2 * np.exp(-dual.LOG_BOUND)
+    zero = dict(pr, R=np.zeros(N))
+    _, _, w_np, _, _ = np_terms(zero, float(sol.eta), float(sol.xi), np.asarray(sol.theta, np.float64))
+    np.testing.assert_allclose(w, w_np, atol=1e-5)
+    np.testing.assert_allclose(float(sol.value), c, atol=1e-5)
+
+
+def test_saturated_optax_map_does_not_report_convergence():
+    """optax alone on R̃ ≡ 0 drives η to e^-LOG_BOUND (tanh saturated) and ξ to 0,
+    where the chain-rule gradient reads 0/0 as 0; the weights (ξ = 0: w = q p̃) break
+    the entropy bound, so the minimiser must not call this converged."""
+    pr = make_problem(0, eps=0.5)
+    h_q = -np.sum(np.exp(pr["lp"]) * pr["lp"]) / N
+    pr["R"], pr["kappa"], pr["phi"] = np.zeros(N), 0.5 * h_q, np.zeros((N, 0))
+    problem = to_jax(pr)
+    # optimised as a run compiles it (not jit0): there tanh rounds to exactly ±1 out here
+    optimised = jax.jit(lambda p: dual._solve_optax(p, 200, 1e-5),
+                        compiler_options={"xla_backend_optimization_level": 2})
+    (eta, xi, theta), _, converged = optimised(problem)
+    _, _, ent, _ = dual.measures(problem, eta, xi, theta)
+    assert float(ent) > pr["kappa"] + 0.1  # the point the minimiser stopped at breaks the bound
+    assert not bool(converged)
+
+
 def test_unknown_solver_names_the_allowed_ones():
     with pytest.raises(ValueError, match=r"'bfgs'; allowed: \['lbfgsb', 'newton', 'optax'\]"):
         dual.solve(to_jax(make_problem(0)), solver="bfgs")

@@ -186,6 +186,37 @@ def test_hard_assignment_weights_only_the_generating_option():
     np.testing.assert_array_equal(np.asarray(new.policy.active), [True, True, False])
 
 
+# --- numerical edge cases ----------------------------------------------------------------------
+
+
+def _three_options(entropy, kappa, **kw):
+    learner = hireps.HiREPS(2, n_options=3, samples_per_iteration=12, entropy=entropy, **kw)
+    hp = hp_of(learner, init_mean_std=1.0, kappa=kappa)
+    state = learner.init(jax.random.PRNGKey(0), hp)
+    contexts = jnp.zeros((12, learner.context_dim))
+    actions, options = learner.ask(jax.random.PRNGKey(1), state, contexts, hp)
+    return learner, hp, state, contexts, actions, options
+
+
+@pytest.mark.parametrize("entropy,kappa", [("relative", 0.5), ("absolute", 0.2)])
+@pytest.mark.parametrize("reward", [0.0, 3.7])
+def test_constant_rewards_keep_the_entropy_bound(entropy, kappa, reward):
+    """All rewards equal: the update still meets E_w[H(p̃)] ≤ κ̃ (eq. 2.10/2.11) and
+    KL ≤ ε, reports converged and keeps the bound (no fallback)."""
+    learner, hp, state, contexts, actions, options = _three_options(entropy, kappa)
+    log_resp, valid = learner._responsibilities(
+        state.policy, hireps._insert(state.buffer, state.cursor, contexts, actions,
+                                     jnp.zeros(12), options)[0])
+    h_q = float(-jnp.sum(jnp.where(valid, jnp.exp(log_resp) * log_resp, 0.0)) / 12)
+    bound = kappa * h_q if entropy == "relative" else kappa
+    assert bound < h_q - 0.05  # binding: the weights w = q p̃ would break it
+    _, info = jit0(learner.tell)(state, contexts, actions, options, jnp.full(12, reward), hp)
+    assert bool(info["converged"]) and not bool(info["entropy_fallback"])
+    np.testing.assert_allclose(float(info["kappa_abs"]), bound, rtol=1e-5)
+    assert float(info["entropy"]) <= bound + 1e-3
+    assert float(info["kl"]) <= float(hp["epsilon"]) + 1e-3
+
+
 # --- constructor checks ---------------------------------------------------------------------------
 
 
