@@ -186,6 +186,17 @@ class HiREPS:
         """Steps 2-5 on the buffered samples: responsibilities, dual (A.15, or A.29
         with successor features `phi_next`), weighted ML fits, pruning.
         Returns (new policy, dual solution)."""
+        dv = self.value_features.size(self.context_dim)
+        if self.samples_per_iteration <= dv + 1:
+            # Σ_i w_i = 1 and Σ_i w_i φ_i = φ̂ (A.7, eq. 2.12-2.13) are dv + 1 equations:
+            # N ≤ dv + 1 samples leave only w_i = 1/N; θ interpolates R, g has no finite minimiser
+            raise ValueError(
+                f"HiREPS: samples_per_iteration = {self.samples_per_iteration} is at most "
+                f"1 + the {dv} value features (value_features on context_dim = "
+                f"{self.context_dim}): the context-matching constraint then fixes every "
+                "sample's weight to 1/N, and the dual's fallback would drop it and the "
+                f"entropy bound. Use samples_per_iteration >= {dv + 2} or fewer value features."
+            )
         log_resp, valid = self._responsibilities(old, buffer)
         kappa_abs = self._kappa(hp["kappa"], log_resp, valid, buffer.valid)
         phi = jax.vmap(self.value_features)(buffer.contexts)

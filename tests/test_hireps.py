@@ -217,6 +217,30 @@ def test_constant_rewards_keep_the_entropy_bound(entropy, kappa, reward):
     assert float(info["kl"]) <= float(hp["epsilon"]) + 1e-3
 
 
+def test_too_few_samples_for_the_value_features_fail_with_the_fields_named():
+    """N ≤ dv + 1: Σ w_i = 1 and Σ w_i φ_i = φ̂ have the single solution w_i = 1/N (NumPy:
+    [1, φ] has full row rank), which the dual cannot reach; the update refuses."""
+    squared = F.Concat((F.Squared(),))  # 5 features of a 2-d context
+    rng = np.random.default_rng(0)
+    phi = np.asarray(jax.vmap(squared)(jnp.asarray(rng.standard_normal((6, 2)), jnp.float32)))
+    assert np.linalg.matrix_rank(np.hstack([np.ones((6, 1)), phi])) == 6
+    for n, fails in [(6, True), (7, False)]:
+        learner = hireps.HiREPS(1, context_dim=2, n_options=2, samples_per_iteration=n,
+                                value_features=squared)
+        hp = hp_of(learner, init_mean_std=1.0)
+        state = learner.init(jax.random.PRNGKey(0), hp)
+        contexts = jnp.asarray(rng.standard_normal((n, 2)), jnp.float32)
+        actions, options = learner.ask(jax.random.PRNGKey(1), state, contexts, hp)
+        args = (state, contexts, actions, options, jnp.asarray(rng.standard_normal(n), jnp.float32), hp)
+        if fails:
+            with pytest.raises(ValueError, match=r"samples_per_iteration = 6 .* 5 value "
+                               r"features.*samples_per_iteration >= 7"):
+                jit0(learner.tell)(*args)
+        else:
+            _, info = jit0(learner.tell)(*args)
+            assert np.isfinite(float(info["kl"]))
+
+
 # --- constructor checks ---------------------------------------------------------------------------
 
 
