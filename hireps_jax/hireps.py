@@ -20,6 +20,7 @@ from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hireps_jax import dual
 from hireps_jax import features as F
@@ -177,6 +178,10 @@ class HiREPS:
         return self.policy.mean_action(state.policy, contexts)
 
     def tell(self, state: HiREPSState, contexts, actions, options, rewards, hp):
+        """One iteration of Table 2.1 on the new samples. Called eagerly (concrete
+        `rewards`), non-finite rewards raise ValueError; traced (jit, vmap, scan, as in
+        the runner, which raises TaskError itself) the check is left to the caller."""
+        _check_rewards(rewards)
         buffer, cursor = _insert(state.buffer, state.cursor, contexts, actions, rewards, options)
         new, sol = self.update(state.policy, buffer, hp)
         info = _diagnostics(sol, new, options, rewards, self.n_options)
@@ -274,6 +279,22 @@ class HiREPS:
         rank = jnp.argsort(jnp.argsort(-prior))  # 0 = most probable option
         keep = (prior >= self.prune_threshold) | (rank < self.min_options)
         return policy._replace(active=policy.active & keep)
+
+
+def _check_rewards(rewards):
+    """Raise on non-finite entries of concrete rewards (N,); traced rewards pass."""
+    if isinstance(rewards, jax.core.Tracer):
+        return
+    r = np.asarray(rewards)
+    bad = np.flatnonzero(~np.isfinite(r))
+    if bad.size:
+        raise ValueError(
+            f"HiREPS.tell: rewards has {bad.size} non-finite entries, at sample indices "
+            f"{bad[:10].tolist()}{' ...' if bad.size > 10 else ''} (values "
+            f"{r[bad[:10]].tolist()}); the update would turn the policy into NaN. Fix the "
+            "task's reward for these samples, or leave them out of contexts, actions, "
+            "options and rewards."
+        )
 
 
 def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options, valid=None):

@@ -241,6 +241,20 @@ def test_too_few_samples_for_the_value_features_fail_with_the_fields_named():
             assert np.isfinite(float(info["kl"]))
 
 
+def test_non_finite_reward_in_tell_names_the_samples():
+    learner, hp, state, contexts, actions, options = _three_options("relative", 0.9)
+    rewards = jnp.arange(12.0).at[3].set(jnp.nan).at[7].set(-jnp.inf)
+    with pytest.raises(ValueError, match=r"rewards has 2 non-finite entries, at sample "
+                       r"indices \[3, 7\] \(values \[nan, -inf\]\)"):
+        learner.tell(state, contexts, actions, options, rewards, hp)
+    # traced (as the runner calls it, which raises TaskError on its own) it stays pure
+    new, info = jit0(learner.tell)(state, contexts, actions, options, rewards, hp)
+    assert not np.isfinite(float(info["eta"]))
+    # finite rewards pass the eager check
+    _, info = learner.tell(state, contexts, actions, options, jnp.arange(12.0), hp)
+    assert bool(info["converged"])
+
+
 # --- constructor checks ---------------------------------------------------------------------------
 
 
