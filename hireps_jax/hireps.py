@@ -20,6 +20,7 @@ from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hireps_jax import dual
 from hireps_jax import features as F
@@ -177,6 +178,10 @@ class HiREPS:
         return self.policy.mean_action(state.policy, contexts)
 
     def tell(self, state: HiREPSState, contexts, actions, options, rewards, hp):
+        """One iteration of Table 2.1 on the new samples. Called eagerly (concrete
+        `rewards`), non-finite rewards raise ValueError; traced (jit, vmap, scan, as in
+        the runner, which raises TaskError itself) the check is left to the caller."""
+        _check_rewards(rewards)
         buffer, cursor = _insert(state.buffer, state.cursor, contexts, actions, rewards, options)
         new, sol = self.update(state.policy, buffer, hp)
         info = _diagnostics(sol, new, options, rewards, self.n_options)
@@ -186,6 +191,17 @@ class HiREPS:
         """Steps 2-5 on the buffered samples: responsibilities, dual (A.15, or A.29
         with successor features `phi_next`), weighted ML fits, pruning.
         Returns (new policy, dual solution)."""
+        dv = self.value_features.size(self.context_dim)
+        if self.samples_per_iteration <= dv + 1:
+            # Σ_i w_i = 1 and Σ_i w_i φ_i = φ̂ (A.7, eq. 2.12-2.13) are dv + 1 equations:
+            # N ≤ dv + 1 samples leave only w_i = 1/N; θ interpolates R, g has no finite minimiser
+            raise ValueError(
+                f"HiREPS: samples_per_iteration = {self.samples_per_iteration} is at most "
+                f"1 + the {dv} value features (value_features on context_dim = "
+                f"{self.context_dim}): the context-matching constraint then fixes every "
+                "sample's weight to 1/N, and the dual's fallback would drop it and the "
+                f"entropy bound. Use samples_per_iteration >= {dv + 2} or fewer value features."
+            )
         log_resp, valid = self._responsibilities(old, buffer)
         kappa_abs = self._kappa(hp["kappa"], log_resp, valid, buffer.valid)
         phi = jax.vmap(self.value_features)(buffer.contexts)
@@ -263,6 +279,22 @@ class HiREPS:
         rank = jnp.argsort(jnp.argsort(-prior))  # 0 = most probable option
         keep = (prior >= self.prune_threshold) | (rank < self.min_options)
         return policy._replace(active=policy.active & keep)
+
+
+def _check_rewards(rewards):
+    """Raise on non-finite entries of concrete rewards (N,); traced rewards pass."""
+    if isinstance(rewards, jax.core.Tracer):
+        return
+    r = np.asarray(rewards)
+    bad = np.flatnonzero(~np.isfinite(r))
+    if bad.size:
+        raise ValueError(
+            f"HiREPS.tell: rewards has {bad.size} non-finite entries, at sample indices "
+            f"{bad[:10].tolist()}{' ...' if bad.size > 10 else ''} (values "
+            f"{r[bad[:10]].tolist()}); the update would turn the policy into NaN. Fix the "
+            "task's reward for these samples, or leave them out of contexts, actions, "
+            "options and rewards."
+        )
 
 
 def _insert(buffer: Buffer, cursor, contexts, actions, rewards, options, valid=None):

@@ -186,6 +186,75 @@ def test_hard_assignment_weights_only_the_generating_option():
     np.testing.assert_array_equal(np.asarray(new.policy.active), [True, True, False])
 
 
+# --- numerical edge cases ----------------------------------------------------------------------
+
+
+def _three_options(entropy, kappa, **kw):
+    learner = hireps.HiREPS(2, n_options=3, samples_per_iteration=12, entropy=entropy, **kw)
+    hp = hp_of(learner, init_mean_std=1.0, kappa=kappa)
+    state = learner.init(jax.random.PRNGKey(0), hp)
+    contexts = jnp.zeros((12, learner.context_dim))
+    actions, options = learner.ask(jax.random.PRNGKey(1), state, contexts, hp)
+    return learner, hp, state, contexts, actions, options
+
+
+@pytest.mark.parametrize("entropy,kappa", [("relative", 0.5), ("absolute", 0.2)])
+@pytest.mark.parametrize("reward", [0.0, 3.7])
+def test_constant_rewards_keep_the_entropy_bound(entropy, kappa, reward):
+    """All rewards equal: the update still meets E_w[H(p̃)] ≤ κ̃ (eq. 2.10/2.11) and
+    KL ≤ ε, reports converged and keeps the bound (no fallback)."""
+    learner, hp, state, contexts, actions, options = _three_options(entropy, kappa)
+    log_resp, valid = learner._responsibilities(
+        state.policy, hireps._insert(state.buffer, state.cursor, contexts, actions,
+                                     jnp.zeros(12), options)[0])
+    h_q = float(-jnp.sum(jnp.where(valid, jnp.exp(log_resp) * log_resp, 0.0)) / 12)
+    bound = kappa * h_q if entropy == "relative" else kappa
+    assert bound < h_q - 0.05  # binding: the weights w = q p̃ would break it
+    _, info = jit0(learner.tell)(state, contexts, actions, options, jnp.full(12, reward), hp)
+    assert bool(info["converged"]) and not bool(info["entropy_fallback"])
+    np.testing.assert_allclose(float(info["kappa_abs"]), bound, rtol=1e-5)
+    assert float(info["entropy"]) <= bound + 1e-3
+    assert float(info["kl"]) <= float(hp["epsilon"]) + 1e-3
+
+
+def test_too_few_samples_for_the_value_features_fail_with_the_fields_named():
+    """N ≤ dv + 1: Σ w_i = 1 and Σ w_i φ_i = φ̂ have the single solution w_i = 1/N (NumPy:
+    [1, φ] has full row rank), which the dual cannot reach; the update refuses."""
+    squared = F.Concat((F.Squared(),))  # 5 features of a 2-d context
+    rng = np.random.default_rng(0)
+    phi = np.asarray(jax.vmap(squared)(jnp.asarray(rng.standard_normal((6, 2)), jnp.float32)))
+    assert np.linalg.matrix_rank(np.hstack([np.ones((6, 1)), phi])) == 6
+    for n, fails in [(6, True), (7, False)]:
+        learner = hireps.HiREPS(1, context_dim=2, n_options=2, samples_per_iteration=n,
+                                value_features=squared)
+        hp = hp_of(learner, init_mean_std=1.0)
+        state = learner.init(jax.random.PRNGKey(0), hp)
+        contexts = jnp.asarray(rng.standard_normal((n, 2)), jnp.float32)
+        actions, options = learner.ask(jax.random.PRNGKey(1), state, contexts, hp)
+        args = (state, contexts, actions, options, jnp.asarray(rng.standard_normal(n), jnp.float32), hp)
+        if fails:
+            with pytest.raises(ValueError, match=r"samples_per_iteration = 6 .* 5 value "
+                               r"features.*samples_per_iteration >= 7"):
+                jit0(learner.tell)(*args)
+        else:
+            _, info = jit0(learner.tell)(*args)
+            assert np.isfinite(float(info["kl"]))
+
+
+def test_non_finite_reward_in_tell_names_the_samples():
+    learner, hp, state, contexts, actions, options = _three_options("relative", 0.9)
+    rewards = jnp.arange(12.0).at[3].set(jnp.nan).at[7].set(-jnp.inf)
+    with pytest.raises(ValueError, match=r"rewards has 2 non-finite entries, at sample "
+                       r"indices \[3, 7\] \(values \[nan, -inf\]\)"):
+        learner.tell(state, contexts, actions, options, rewards, hp)
+    # traced (as the runner calls it, which raises TaskError on its own) it stays pure
+    new, info = jit0(learner.tell)(state, contexts, actions, options, rewards, hp)
+    assert not np.isfinite(float(info["eta"]))
+    # finite rewards pass the eager check
+    _, info = learner.tell(state, contexts, actions, options, jnp.arange(12.0), hp)
+    assert bool(info["converged"])
+
+
 # --- constructor checks ---------------------------------------------------------------------------
 
 
