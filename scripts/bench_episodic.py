@@ -1,33 +1,37 @@
-"""Throughput of episodic HiREPS: learning iterations × seeds per second.
+"""Throughput of episodic HiREPS: learning iterations × seeds per second, JAX
+against a NumPy/SciPy reference of the same algorithm timed in the same process.
 
-JAX side: the runner of hireps_jax/experiment/runner.py with a fresh
-`Experiment` on the quadratic bandit (`registry.make("quadratic", action_dim=D)`),
-the iterations one `lax.scan` (chunk = iterations). 1 option
-is REPS (`hireps.reps`: O = 1, entropy bound off), 20 options HiREPS with the
-relative entropy bound (κ = 0.9) and random initial option means. Timed after
-compilation, on a second run of the same iterations (short runs are repeated for
-up to 0.5 s and the fastest is kept, on both sides):
-  run()  `run(...)` with a fresh `Experiment`, once to compile, then the timed
-         second call, at the default block width (every seed its own call of
-         one compiled program on a CPU: a seed's numbers never depend on the
-         others);
-  vmap   the same with all seeds vmapped in one block, for the ratio
-         run()/vmap: the cost (or gain) of running seeds in fixed blocks.
+Task: the quadratic bandit r(a) = -|clip(a) - a*|² (`registry.make("quadratic",
+action_dim=D)`), N samples per iteration, ε = 1, initial std 1. O = 1 is REPS
+(`hireps.reps`: entropy bound off; with no value features its dual has η only
+and is solved by bisection, so the solver setting is unused), O = 20 HiREPS with
+the relative entropy bound (κ = 0.9) and initial option means ~ N(0, I).
 
-NumPy reference (1 option only): plain episodic REPS written here, one seed and
-one iteration at a time in Python: Gaussian N(μ, Σ) with full covariance, the
-REPS dual g(η) = ηε + η log 1/N Σ exp(R_i/η) minimised by
-scipy.optimize.minimize(method="L-BFGS-B") with η > 0 and the analytic
-gradient, and the weighted ML update of μ and Σ (with the same covariance
-safeguards as the JAX sub-policy fit); BLAS single-threaded (OPENBLAS_NUM_THREADS
-= 1 unless set: threaded OpenBLAS made each tiny scipy call several times slower
-on a busy 2-core machine). For 20 options the ratio is taken against the
-1-option NumPy reference with the same D, N and seeds (there is no NumPy HiREPS
-here).
+JAX: `runner.run(...)` with a fresh `Experiment`, chunk = iterations (one
+`lax.scan`), at each width of `--blocks` (`default` = `runner.default_block()`, 1
+on a CPU: every seed its own call of one compiled program; `all` = every seed in
+one vmapped block) and each dual minimiser of `--solvers`; one call to compile,
+then timed calls (repeated for up to 0.5 s, the fastest kept). The time is the
+whole `run` call: block set-up, every block's call, metrics back to NumPy and
+their finiteness checks.
+
+NumPy reference (`scripts/numpy_hireps.py`, the same O, D, N and seeds): one seed
+and one iteration at a time in Python, float64: sampling o ~ π(o), a ~ N(μ_o, Σ_o),
+the E-step, the dual A.15 (with the entropy bound for O > 1) by scipy L-BFGS-B
+with the analytic gradient, the weights of eq. 2.16 and the weighted ML fits
+(tests/test_numpy_reference.py checks it against `HiREPS.update`). Timed over
+all seeds (repeated likewise); BLAS single-threaded (OPENBLAS_NUM_THREADS = 1
+unless set: threaded OpenBLAS made each tiny scipy call several times slower on a
+busy 2-core machine). Ratio = JAX / NumPy throughput.
+
+`--xla-ab` reruns the JAX side in one subprocess per XLA setting (the package's
+flags with YNNPACK fusions on and off; XLA_FLAGS must be set before jax starts)
+and prints the throughput ratio; hireps_jax/_xla.py records the outcome.
 
     .venv/bin/python scripts/bench_episodic.py --quick            # small subset
     .venv/bin/python scripts/bench_episodic.py                    # full grid
-    .venv/bin/python scripts/bench_episodic.py --seeds 100        # grid at 100 seeds only
+    .venv/bin/python scripts/bench_episodic.py --seeds 100 --blocks 1,4,16,all --solvers optax,newton
+    .venv/bin/python scripts/bench_episodic.py --xla-ab --options 1 --dims 10 --samples 50 --seeds 100
     .venv/bin/python scripts/bench_episodic.py --device-report    # puddle world, 1k/10k seeds
 """
 
@@ -38,12 +42,15 @@ import datetime
 import itertools
 import json
 import os
+import subprocess
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
 # Single-threaded BLAS for the NumPy reference's tiny matrices (set before numpy
 # loads; XLA does not use it). Threaded OpenBLAS made every scipy L-BFGS-B call
 # several times slower on a busy 2-core machine. An explicit setting wins.
@@ -54,11 +61,10 @@ import hireps_jax  # noqa: E402,F401  (sets the XLA flags before jax starts)
 from hireps_jax.experiment import store  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+import numpy_hireps  # noqa: E402
 import scipy  # noqa: E402
-from scipy.optimize import minimize  # noqa: E402
 
-from hireps_jax import registry  # noqa: E402
-from hireps_jax import hireps  # noqa: E402
+from hireps_jax import _xla, dual, hireps, registry  # noqa: E402
 from hireps_jax.experiment import runner  # noqa: E402
 from hireps_jax.experiment.runner import Experiment, SolverError, run  # noqa: E402
 
@@ -70,15 +76,17 @@ ITERATIONS = 20
 QUICK = dict(options=(1, 20), dims=(10,), samples=(10,), seeds=(10, 100), iterations=10)
 EPSILON = 1.0
 INIT_STD = 1.0
+SOLVER = hireps.HiREPS.solver  # the learner's default dual minimiser
 
 
 # --- JAX --------------------------------------------------------------------------
 
 
-def make_learner(options: int, action_dim: int, samples: int):
+def make_learner(options: int, action_dim: int, samples: int, solver: str = SOLVER):
     if options == 1:
-        return hireps.reps(action_dim, samples_per_iteration=samples)
-    return hireps.HiREPS(action_dim, n_options=options, samples_per_iteration=samples)
+        return hireps.reps(action_dim, samples_per_iteration=samples, solver=solver)
+    return hireps.HiREPS(action_dim, n_options=options, samples_per_iteration=samples,
+                         solver=solver)
 
 
 def jax_hp(learner, options: int, init_std: float = INIT_STD, init_mean_std: float | None = None):
@@ -102,98 +110,54 @@ def _repeat(timed_call, budget: float = 0.5, most: int = 5):
     return best, result
 
 
-def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict) -> dict:
-    """Throughput of the runner after compilation, at two block widths.
-
-    `run`: `run(...)` with a fresh `Experiment`, chunk = iterations and the
-    default block width (`runner.default_block()`: every seed its own call on a
-    CPU), once to compile, then timed on a second call. `vmap`: the same with
-    all seeds in one block (one vmapped program, as before the runner cut seeds
-    into fixed blocks): what the batch-independence of the default costs or
-    saves.
-    """
+def time_jax(task, learner, samples: int, seeds: int, iterations: int, hp: dict,
+             blocks=(None,)) -> dict:
+    """Throughput of `run(...)` after compilation at each block width in `blocks`
+    (None: `runner.default_block()`), chunk = iterations, a fresh `Experiment`
+    per call: one call to compile, then the fastest of the timed calls. Returns
+    {"blocks": [{block, first_s, seconds, throughput}], error, and the first
+    width's learning diagnostics}."""
     seed_ids = np.arange(seeds)
-    result = dict(error=None, block=runner.default_block())
-
-    def run_once(block):
-        t0 = time.perf_counter()
-        try:
-            metrics, _ = run(Experiment(task, learner, samples), seed_ids, hp, iterations,
+    result = dict(error=None, blocks=[])
+    metrics = None
+    for block in blocks:
+        def run_once(block=block):
+            t0 = time.perf_counter()
+            try:
+                out, _ = run(Experiment(task, learner, samples), seed_ids, hp, iterations,
                              chunk=iterations, block=block)
-        except SolverError as err:  # the computation ran; report the time anyway
-            metrics, result["error"] = None, str(err)
-        return time.perf_counter() - t0, metrics
+            except SolverError as err:  # the computation ran; report the time anyway
+                out, result["error"] = None, str(err)
+            return time.perf_counter() - t0, out
 
-    first, _ = run_once(None)
-    seconds, metrics = _repeat(lambda: run_once(None))
-    result.update(first_s=first, run_seconds=seconds, run_throughput=iterations * seeds / seconds)
-    run_once(seeds)  # compile the one-block program
-    vmap_s, vmapped = _repeat(lambda: run_once(seeds))
-    result.update(vmap_seconds=vmap_s, vmap_throughput=iterations * seeds / vmap_s)
-    metrics = metrics if metrics is not None else vmapped
+        first, _ = run_once()
+        seconds, out = _repeat(run_once)
+        metrics = out if metrics is None else metrics
+        result["blocks"].append(dict(block=block or runner.default_block(), first_s=first,
+                                     seconds=seconds, throughput=iterations * seeds / seconds))
     if metrics is None:
         return result
     result["final_reward_eval"] = float(np.mean(metrics["reward_eval"][..., -1]))
-    if "converged" in metrics:
-        result["converged"] = float(np.mean(metrics["converged"]))
-    if "solver_iterations" in metrics:
-        result["solver_iterations_mean"] = float(np.asarray(metrics["solver_iterations"]).mean())
+    result["converged"] = float(np.mean(metrics["converged"]))
+    result["entropy_fallback"] = float(np.mean(metrics["entropy_fallback"]))
+    result["solver_iterations_mean"] = float(np.asarray(metrics["solver_iterations"]).mean())
     return result
 
 
-# --- NumPy/SciPy reference REPS ---------------------------------------------------
+# --- NumPy/SciPy reference (scripts/numpy_hireps.py) -------------------------------
 
 
-def reps_weights(rewards: np.ndarray, epsilon: float) -> np.ndarray:
-    """Episodic REPS weights exp(R_i/η) / Σ exp(R_j/η) with η the dual minimiser."""
-    r = rewards - rewards.mean()
-    std = r.std()
-    r = r / std if std > 1e-12 * (1.0 + abs(rewards.mean())) else r
-    adv = r - r.max()  # ≤ 0: exp never overflows
-    n = len(r)
-
-    def dual(x):
-        eta = x[0]
-        z = np.exp(adv / eta)
-        s = z.sum()
-        w = z / s
-        g = eta * epsilon + eta * np.log(s / n) + r.max()
-        dg = epsilon + np.log(s / n) - np.dot(w, adv) / eta
-        return g, np.array([dg])
-
-    res = minimize(dual, x0=np.array([1.0]), jac=True, method="L-BFGS-B",
-                   bounds=[(1e-8, 1e8)])
-    z = np.exp(adv / res.x[0])
-    return z / z.sum()
-
-
-def numpy_reps(action_dim: int, samples: int, seeds: int, iterations: int,
-               epsilon: float = EPSILON, init_std: float = INIT_STD,
-               cov_prior: float = 1.0, cov_floor: float = 1e-8) -> dict:
-    """REPS on the quadratic bandit r(a) = -|a - a*|², seeds and iterations looped in Python."""
-    task = registry.make("quadratic", action_dim=action_dim)
+def time_numpy(learner, hp: dict, task, samples: int, seeds: int, iterations: int) -> dict:
+    """The reference learning `iterations` iterations for each seed in turn."""
+    ref = numpy_hireps.Reference.from_learner(learner, hp)
     _, target = task._coefficients()  # a* = b for context_dim = 0
-    target = target.astype(np.float64)
-    eye = np.eye(action_dim)
-    final = []
+    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
     t0 = time.perf_counter()
-    for seed in range(seeds):
-        rng = np.random.default_rng(seed)
-        mu = np.zeros(action_dim)
-        cov = init_std**2 * eye
-        for _ in range(iterations):
-            chol = np.linalg.cholesky(cov)
-            actions = mu + rng.standard_normal((samples, action_dim)) @ chol.T
-            rewards = -np.sum((actions - target) ** 2, axis=1)
-            w = reps_weights(rewards, epsilon)
-            mu = w @ actions
-            diff = actions - mu
-            cov_ml = (w[:, None] * diff).T @ diff
-            n_eff = 1.0 / np.sum(w**2)
-            cov = (n_eff * cov_ml + cov_prior * cov) / (n_eff + cov_prior)
-            cov = 0.5 * (cov + cov.T) + cov_floor * eye
-            reward_eval = -np.sum((mu - target) ** 2)
-        final.append(reward_eval)
+    final = [
+        ref.learn(target.astype(np.float64), low, high, samples, iterations,
+                  np.random.default_rng(seed), hp["init_std"], hp["init_mean_std"])
+        for seed in range(seeds)
+    ]
     seconds = time.perf_counter() - t0
     return dict(seconds=seconds, throughput=iterations * seeds / seconds,
                 final_reward_eval=float(np.mean(final)))
@@ -230,67 +194,126 @@ def _fmt(x, digits=0):
     return "—" if x is None else f"{x:,.{digits}f}"
 
 
+def _solver_name(row) -> str:
+    # REPS without value features has η as its only variable: bisection, no minimiser
+    return "bisection" if row["options"] == 1 else row["solver"]
+
+
 def print_table(rows) -> None:
-    head = (f"{'O':>3} {'D':>3} {'N':>3} {'seeds':>6} | {'JAX run()':>10} {'run s':>7} "
-            f"{'JAX vmap':>10} {'vmap s':>7} {'compile+1st s':>13} | {'NumPy':>8} {'NumPy s':>8} | "
-            f"{'run/NumPy':>9} {'run/vmap':>9}")
-    print("throughput in learning iterations × seeds / s")
+    head = (f"{'seeds':>5} {'N':>3} {'D':>3} {'O':>3} {'block':>5} {'solver':>9} | "
+            f"{'JAX it·seed/s':>13} {'JAX s':>7} {'compile+1st s':>13} | {'NumPy it·seed/s':>15} "
+            f"{'NumPy s':>8} | {'ratio':>7}")
     print(head)
     print("-" * len(head))
     for r in rows:
-        j, n = r["jax"], r["numpy"]
-        note = "  (vs 1-option NumPy REPS)" if r["options"] > 1 else ""
-        err = "  [solver error]" if j.get("error") else ""
-        print(
-            f"{r['options']:>3} {r['action_dim']:>3} {r['samples']:>3} {r['seeds']:>6} | "
-            f"{_fmt(j['run_throughput']):>10} {j['run_seconds']:>7.3f} "
-            f"{_fmt(j['vmap_throughput']):>10} {j['vmap_seconds']:>7.3f} {j['first_s']:>13.1f} | "
-            f"{_fmt(n['throughput']):>8} {n['seconds']:>8.3f} | "
-            f"{_fmt(r['ratio'], 1):>9} {_fmt(r['block_ratio'], 2):>9}{note}{err}"
-        )
+        n = r["numpy"]
+        err = "  [solver error]" if r["jax"].get("error") else ""
+        for b, ratio in zip(r["jax"]["blocks"], r["ratios"]):
+            print(f"{r['seeds']:>5} {r['samples']:>3} {r['action_dim']:>3} {r['options']:>3} "
+                  f"{b['block']:>5} {_solver_name(r):>9} | {_fmt(b['throughput']):>13} "
+                  f"{b['seconds']:>7.3f} {b['first_s']:>13.1f} | "
+                  f"{_fmt(n['throughput'] if n else None):>15} "
+                  f"{(n['seconds'] if n else float('nan')):>8.3f} | {_fmt(ratio, 1):>7}{err}")
 
 
-def benchmark(options, dims, samples, seeds, iterations, out: Path, mode: str) -> list:
+def print_targets(rows) -> None:
+    """Item 7's targets at 100 seeds: REPS >= 50x (N = 10, 50; D <= 50), HiREPS with
+    20 options >= 20x, per block width."""
+    for options, target in ((1, 50.0), (20, 20.0)):
+        sel = [r for r in rows if r["seeds"] == 100 and r["options"] == options and r["numpy"]]
+        if not sel:
+            continue
+        print(f"\ntarget >= {target:.0f}x at 100 seeds, O = {options}:")
+        widths = sorted({b["block"] for r in sel for b in r["jax"]["blocks"]})
+        for solver in sorted({_solver_name(r) for r in sel}):
+            for w in widths:
+                ratios = [(r, q) for r in sel if _solver_name(r) == solver
+                          for b, q in zip(r["jax"]["blocks"], r["ratios"]) if b["block"] == w]
+                if not ratios:
+                    continue
+                lo = min(q for _, q in ratios)
+                miss = [f"N={r['samples']} D={r['action_dim']}" for r, q in ratios if q < target]
+                print(f"  block {w:>4} {solver:>9}: min {lo:.1f}x over {len(ratios)} point(s) -> "
+                      + ("met" if not miss else "NOT met at " + ", ".join(miss)))
+
+
+def parse_blocks(text: str, seeds: int) -> tuple:
+    """"default" -> None (runner.default_block()), "all" -> seeds, else an int."""
+    out = []
+    for part in text.split(","):
+        out.append(None if part == "default" else seeds if part == "all" else int(part))
+    return tuple(dict.fromkeys(b if b is None else min(b, seeds) for b in out))
+
+
+def benchmark(options, dims, samples, seeds, iterations, solvers, blocks: str, out: Path,
+              mode: str, reference: bool = True) -> list:
     rows, numpy_cache = [], {}
     record = dict(meta=meta(mode), iterations=iterations, epsilon=EPSILON, init_std=INIT_STD,
-                  task="quadratic", results=rows)
-    for o, d, n, s in itertools.product(options, dims, samples, seeds):
+                  task="quadratic", xla_flags=os.environ.get("XLA_FLAGS", ""), results=rows)
+    for o, d, n, s, solver in itertools.product(options, dims, samples, seeds, solvers):
+        if o == 1 and solver != solvers[0]:
+            continue  # REPS without value features solves by bisection: the solver is unused
         task = registry.make("quadratic", action_dim=d)
-        learner = make_learner(o, d, n)
-        j = time_jax(task, learner, n, s, iterations, jax_hp(learner, o))
-        key = (d, n, s)
-        if key not in numpy_cache:
+        learner = make_learner(o, d, n, solver)
+        hp = jax_hp(learner, o)
+        j = time_jax(task, learner, n, s, iterations, hp, parse_blocks(blocks, s))
+        key = (o, d, n, s)  # the reference has one dual minimiser (L-BFGS-B)
+        if reference and key not in numpy_cache:
             numpy_cache[key] = _repeat(
-                lambda d=d, n=n, s=s: (lambda r: (r["seconds"], r))(numpy_reps(d, n, s, iterations))
+                lambda: (lambda r: (r["seconds"], r))(time_numpy(learner, hp, task, n, s, iterations))
             )[1]
-        ref = numpy_cache[key]
-        row = dict(
-            options=o, action_dim=d, samples=n, seeds=s,
-            algorithm="REPS (hireps.reps)" if o == 1 else "HiREPS",
-            jax=j, numpy=ref,
-            numpy_reference="REPS, 1 option" + ("" if o == 1 else "; ratio vs the 1-option reference"),
-            ratio=j["run_throughput"] / ref["throughput"],
-            block_ratio=j["run_throughput"] / j["vmap_throughput"],
-        )
+        ref = numpy_cache.get(key)
+        row = dict(options=o, action_dim=d, samples=n, seeds=s, solver=solver,
+                   algorithm="REPS (hireps.reps)" if o == 1 else "HiREPS", jax=j, numpy=ref,
+                   ratios=[b["throughput"] / ref["throughput"] if ref else None
+                           for b in j["blocks"]])
         rows.append(row)
-        print(f"O={o:<2} D={d:<2} N={n:<2} seeds={s:<3}: JAX run() {j['run_throughput']:,.0f} "
-              f"it·seed/s ({j['run_seconds']:.3f} s; one vmapped block {j['vmap_seconds']:.3f} s; compile+first "
-              f"{j['first_s']:.1f} s), NumPy {ref['throughput']:,.0f} it·seed/s "
-              f"({ref['seconds']:.3f} s), ratio {row['ratio']:.1f}"
+        print(f"O={o:<2} D={d:<2} N={n:<2} seeds={s:<3} {_solver_name(row)}: JAX "
+              + ", ".join(f"block {b['block']} {b['throughput']:,.0f} it·seed/s" for b in j["blocks"])
+              + (f"; NumPy {ref['throughput']:,.0f} it·seed/s" if ref else "")
               + (f"  [{j['error'][:100]}]" if j.get("error") else ""), flush=True)
         write_json_atomic(out, record)  # partial results survive an interrupt
-    print()
-    print(f"{iterations} iterations. JAX run(): a second `run` call (fresh Experiment, after "
-          "one to compile) at the default block width; vmap: all seeds in one block. O = 1 is REPS "
-          "(hireps.reps); O = 20 HiREPS, its ratios are against the 1-option NumPy REPS "
-          "reference (there is no NumPy HiREPS).")
+    print(f"\nthroughput in learning iterations × seeds / s, {iterations} iterations; JAX: a "
+          "second `run` call per block width (fresh Experiment, after one to compile); NumPy: "
+          "scripts/numpy_hireps.py with the same O, D, N, seeds. XLA_FLAGS="
+          f"{os.environ.get('XLA_FLAGS', '')!r}")
     print_table(rows)
-    at100 = [r for r in rows if r["seeds"] == 100 and r["options"] == 1]
-    if at100:
-        lo = min(r["ratio"] for r in at100)
-        print(f"\ntarget >= 20x at 100 seeds (REPS, 1 option, run()): min ratio {lo:.1f}x, max "
-              f"{max(r['ratio'] for r in at100):.1f}x -> " + ("met" if lo >= 20 else "NOT met"))
+    print_targets(rows)
     return rows
+
+
+def xla_ab(argv, out: Path) -> dict:
+    """Rerun this benchmark (JAX only) in one subprocess per XLA setting (the flags
+    must be set before jax starts): the package's flags for this jaxlib with and
+    without the YNNPACK-fusions-off flag. Prints the throughput ratio off/on per row."""
+    base = [f for f in _xla.flags() if not f.startswith(_xla.YNN_OFF.split("=")[0])]
+    settings = {"ynn_on": base, "ynn_off": [*base, _xla.YNN_OFF]}
+    runs = {}
+    for name, flags in settings.items():
+        part = out.with_name(f"{out.stem}_{name}.json")
+        env = {**os.environ, "XLA_FLAGS": " ".join(flags), "HIREPS_XLA_FLAGS": "0"}
+        cmd = [sys.executable, __file__, *argv, "--jax-only", "--out", str(part)]
+        print(f"--- {name}: XLA_FLAGS={env['XLA_FLAGS']!r}", flush=True)
+        subprocess.run(cmd, env=env, check=True)
+        runs[name] = json.loads(part.read_text())
+        part.unlink()
+    print("\nXLA A/B (jaxlib " + metadata.version("jaxlib") + "): throughput with YNNPACK "
+          "fusions off / on")
+    ab = []
+    for on, off in zip(runs["ynn_on"]["results"], runs["ynn_off"]["results"]):
+        for b_on, b_off in zip(on["jax"]["blocks"], off["jax"]["blocks"]):
+            ratio = b_off["throughput"] / b_on["throughput"]
+            ab.append(dict(options=on["options"], action_dim=on["action_dim"],
+                           samples=on["samples"], seeds=on["seeds"], solver=on["solver"],
+                           block=b_on["block"], on=b_on["throughput"], off=b_off["throughput"],
+                           ratio=ratio))
+            print(f"  O={on['options']:<2} D={on['action_dim']:<2} N={on['samples']:<2} "
+                  f"seeds={on['seeds']:<3} block={b_on['block']:<3} {_solver_name(on):>9}: "
+                  f"on {b_on['throughput']:>9,.0f}  off {b_off['throughput']:>9,.0f} it·seed/s  "
+                  f"off/on {ratio:.2f}")
+    record = dict(meta=meta("xla-ab"), settings=settings, runs=runs, ab=ab)
+    write_json_atomic(out, record)
+    return record
 
 
 def device_report(seeds_list, iterations, out: Path) -> list:
@@ -303,11 +326,12 @@ def device_report(seeds_list, iterations, out: Path) -> list:
     record = dict(meta=meta("device-report"), iterations=iterations, task="puddle",
                   options=2, samples=samples, hp=hp, results=rows)
     for s in seeds_list:
-        j = time_jax(task, learner, samples, s, iterations, hp)
+        j = time_jax(task, learner, samples, s, iterations, hp, (None, s))
         rows.append(dict(seeds=s, jax=j))
-        print(f"puddle HiREPS O=2 N={samples} seeds={s}: run() {j['run_throughput']:,.0f} "
-              f"it·seed/s ({j['run_seconds']:.3f} s for {iterations} iterations; one vmapped "
-              f"block {j['vmap_seconds']:.3f} s; compile+first {j['first_s']:.1f} s)"
+        print(f"puddle HiREPS O=2 N={samples} seeds={s}: "
+              + ", ".join(f"block {b['block']} {b['throughput']:,.0f} it·seed/s "
+                          f"({b['seconds']:.3f} s, compile+first {b['first_s']:.1f} s)"
+                          for b in j["blocks"])
               + (f"  [{j['error'][:100]}]" if j.get("error") else ""), flush=True)
         write_json_atomic(out, record)
     return rows
@@ -318,6 +342,7 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true",
                     help="small subset: O 1,20; D 10; N 10; seeds 10,100; 10 iterations")
@@ -329,20 +354,34 @@ def main(argv=None):
     ap.add_argument("--seeds", type=_ints, default=None,
                     help="seed counts (default 1,10,100; device report 1000,10000)")
     ap.add_argument("--iterations", type=int, default=None, help=f"timed iterations (default {ITERATIONS})")
+    ap.add_argument("--blocks", default="default,all",
+                    help="block widths, comma list of ints, 'default' (runner.default_block()) "
+                         "and 'all' (every seed in one block); default 'default,all'")
+    ap.add_argument("--solvers", default=SOLVER,
+                    help=f"dual minimisers of the JAX learner, comma list of "
+                         f"{','.join(sorted(dual.SOLVERS))} (default {SOLVER})")
+    ap.add_argument("--jax-only", action="store_true", help="skip the NumPy reference")
+    ap.add_argument("--xla-ab", action="store_true",
+                    help="rerun (JAX only) with YNNPACK fusions on and off, print the ratios")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_episodic.json")
     args = ap.parse_args(argv)
-    if args.device_report:
+    if args.xla_ab:
+        rest = [a for a in argv if a != "--xla-ab"]
+        if "--out" in rest:
+            i = rest.index("--out")
+            del rest[i : i + 2]
+        xla_ab(rest, args.out)
+    elif args.device_report:
         device_report(args.seeds or (1000, 10000), args.iterations or ITERATIONS, args.out)
-        print(f"wrote {args.out}")
-        return
-    base = QUICK if args.quick else dict(options=OPTIONS, dims=ACTION_DIMS, samples=SAMPLES,
-                                         seeds=SEEDS, iterations=ITERATIONS)
-    benchmark(
-        args.options or base["options"], args.dims or base["dims"],
-        args.samples or base["samples"], args.seeds or base["seeds"],
-        args.iterations or base["iterations"], args.out,
-        "quick" if args.quick else "grid",
-    )
+    else:
+        base = QUICK if args.quick else dict(options=OPTIONS, dims=ACTION_DIMS, samples=SAMPLES,
+                                             seeds=SEEDS, iterations=ITERATIONS)
+        benchmark(
+            args.options or base["options"], args.dims or base["dims"],
+            args.samples or base["samples"], args.seeds or base["seeds"],
+            args.iterations or base["iterations"], tuple(args.solvers.split(",")), args.blocks,
+            args.out, "quick" if args.quick else "grid", reference=not args.jax_only,
+        )
     print(f"wrote {args.out}")
 
 

@@ -1,0 +1,44 @@
+"""`_xla.configure` adds the CPU flags only for the jaxlib series they exist in,
+never overrides a user's setting, and leaves YNNPACK fusions at XLA's default."""
+
+import os
+
+import pytest
+
+from hireps_jax import _xla
+
+
+@pytest.fixture
+def env(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.delenv("HIREPS_XLA_FLAGS", raising=False)
+    return monkeypatch
+
+
+def test_flags_only_for_jaxlib_0_10(env):
+    _xla.configure("0.10.2")
+    set_flags = os.environ["XLA_FLAGS"].split()
+    assert set_flags == list(_xla.FLAGS["0.10."])
+    assert "--xla_cpu_use_fusion_emitters=false" in set_flags
+    for version in ("0.9.2", "0.11.0", "1.10.0"):
+        env.delenv("XLA_FLAGS", raising=False)
+        _xla.configure(version)
+        assert "XLA_FLAGS" not in os.environ, version
+
+
+def test_ynn_fusions_left_on(env):
+    # measured both ways (scripts/bench_episodic.py --xla-ab): no setting won throughout
+    assert not any(f.startswith(_xla.YNN_OFF.split("=")[0]) for fs in _xla.FLAGS.values() for f in fs)
+
+
+def test_user_setting_wins_and_opt_out(env):
+    env.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    _xla.configure("0.10.2")
+    flags = os.environ["XLA_FLAGS"].split()
+    assert flags[0] == "--xla_cpu_use_fusion_emitters=true"
+    assert "--xla_cpu_use_fusion_emitters=false" not in flags
+    assert "--xla_cpu_enable_concurrency_optimized_scheduler=false" in flags
+    env.delenv("XLA_FLAGS")
+    env.setenv("HIREPS_XLA_FLAGS", "0")
+    _xla.configure("0.10.2")
+    assert "XLA_FLAGS" not in os.environ
