@@ -87,7 +87,7 @@ def load_config(name, iterations=None):
     return cfg if e.variants else cfg.model_copy(update={"variants": {}})
 
 
-def run_all(names, seeds, iterations):
+def run_all(names, seeds, iterations, block=None):
     for name in names:
         e = EXPERIMENTS[name]
         cfg = load_config(name, iterations)
@@ -98,7 +98,7 @@ def run_all(names, seeds, iterations):
         t0 = time.time()
         groups = sweep.plan(cfg, e.grid, source=e.config)
         base = {"config": e.config, "sweep": e.grid, "variants": e.variants}
-        sweep.execute(groups, seeds or cfg.seeds, out, progress=True, base=base)
+        sweep.execute(groups, seeds or cfg.seeds, out, progress=True, base=base, block=block)
         plots.plot_runs([out])
         print(f"{name}: {time.time() - t0:.0f} s")
 
@@ -858,6 +858,8 @@ def main():
     parser.add_argument("--report", action="store_true", help="only rewrite the report")
     parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these")
     parser.add_argument("--seeds", type=int, default=None, help="default: each config's")
+    parser.add_argument("--block", type=int, default=None,
+                        help="seeds per compiled block (default: the runner's; part of a run's identity)")
     parser.add_argument("--iterations", type=int, default=None,
                         help="shorten every run (smoke checks; the report says so)")
     parser.add_argument("--results", type=Path, default=RESULTS, help="folder of the saved runs")
@@ -866,7 +868,7 @@ def main():
     args = parser.parse_args()
     RESULTS, DOCS = args.results.resolve(), args.docs.resolve()
     if not args.report:
-        run_all(args.only or list(EXPERIMENTS), args.seeds, args.iterations)
+        run_all(args.only or list(EXPERIMENTS), args.seeds, args.iterations, args.block)
     write_report()
 
 
