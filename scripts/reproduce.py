@@ -78,6 +78,9 @@ EXPERIMENTS = {
     "puddle_sensitivity": Exp("puddle.toml", {
         "hyperparameters.kappa": [0.5, 0.7, 0.9, INF], "algorithm.prune_threshold": [0.0, 1e-4]},
         False),
+    "tetherball_sensitivity": Exp("tetherball_planar_nocontext.toml", {
+        "hyperparameters.kappa": [0.3, 0.5, 0.7, 0.9, INF], "algorithm.prune_threshold": [0.0, 1e-4]},
+        False),
 }
 
 
@@ -98,7 +101,10 @@ def run_all(names, seeds, iterations, block=None):
         t0 = time.time()
         groups = sweep.plan(cfg, e.grid, source=e.config)
         base = {"config": e.config, "sweep": e.grid, "variants": e.variants}
-        sweep.execute(groups, seeds or cfg.seeds, out, progress=True, base=base, block=block)
+        n = seeds or cfg.seeds
+        # one block per point's seeds unless told: vmapped seeds are far cheaper than one
+        # call each, and a fixed width keeps every seed's numbers independent of the rest
+        sweep.execute(groups, n, out, progress=True, base=base, block=block or n)
         plots.plot_runs([out])
         print(f"{name}: {time.time() - t0:.0f} s")
 
@@ -350,7 +356,8 @@ def tetherball_mode_count(point, task, last=10):
     counts = []
     for s in range(m["option_mean"].shape[0]):
         n = m["option_samples"][s, -last:]
-        rew = np.where(n > 0, m["option_reward"][s, -last:], 0.0).sum(0) / np.maximum(n.sum(0), 1)
+        # option_reward is each iteration's mean over the option's samples: weight by count
+        rew = np.where(n > 0, n * m["option_reward"][s, -last:], 0.0).sum(0) / np.maximum(n.sum(0), 1)
         used = (n.sum(0) > 0) & m["option_active"][s, -1]
         means = m["option_mean"][s, -1]
         ctx = np.zeros((means.shape[0], task.context_dim))
@@ -686,10 +693,20 @@ def puddle_measures(point):
             + [f"AUC {mean_diff(auc(point))}"])
 
 
+def tetherball_measures(point):
+    task = registry.make("tetherball-planar", contextual=False)
+    active = point["metrics"]["active_options"][:, -1]
+    return [f"sub-policies {mean_diff(active)}",
+            f"modes (Fig 2.5d) {mean_diff(tetherball_mode_count(point, task))}",
+            f"AUC {mean_diff(auc(point))}"]
+
+
 SENSITIVITY = {
     "bimodal_sensitivity": ("bimodal, bounded HiREPS: samples per iteration, forced samples per "
                             "option (§2.8.1), pruning and κ", bimodal_measures),
     "puddle_sensitivity": ("puddle, bounded HiREPS: κ and pruning", puddle_measures),
+    "tetherball_sensitivity": ("tetherball-planar without context, bounded HiREPS: κ and "
+                               "pruning", tetherball_measures),
 }
 
 
@@ -859,7 +876,8 @@ def main():
     parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these")
     parser.add_argument("--seeds", type=int, default=None, help="default: each config's")
     parser.add_argument("--block", type=int, default=None,
-                        help="seeds per compiled block (default: the runner's; part of a run's identity)")
+                        help="seeds per compiled block (default: the experiment's seeds; part of "
+                        "a run's identity)")
     parser.add_argument("--iterations", type=int, default=None,
                         help="shorten every run (smoke checks; the report says so)")
     parser.add_argument("--results", type=Path, default=RESULTS, help="folder of the saved runs")

@@ -94,3 +94,20 @@ def test_population_size_must_match_samples():
         learner.tell(None, jnp.zeros((N - 1, 0)), actions, None, reward(actions), hp)
     with pytest.raises(ValueError, match="unknown algorithm"):
         EvosaxLearner("nes", DIM, N)
+
+
+def test_pibb_samples_an_ill_conditioned_covariance():
+    """Σ as PI^BB's update leaves it (eigenvalues floored at min_var = 1e-6 under a
+    largest of 100): float32 Cholesky of it returns NaN, the samples stay finite
+    and have that covariance."""
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    cov = jnp.asarray(q * np.array([100.0, 30.0, 1e-2, 1e-6, 1e-6, 1e-6]) @ q.T, jnp.float32)
+    lam, vec = jnp.linalg.eigh(0.5 * (cov + cov.T))
+    cov = (vec * jnp.maximum(lam, 1e-6)) @ vec.T
+    assert not bool(jnp.all(jnp.isfinite(jnp.linalg.cholesky(cov))))
+    learner = PIBB(6)
+    state = learner.init(jax.random.PRNGKey(0), learner.hyperparameters())._replace(cov=cov)
+    samples, _ = learner.ask(jax.random.PRNGKey(1), state, jnp.zeros((20000, 0)), {})
+    assert bool(jnp.all(jnp.isfinite(samples)))
+    np.testing.assert_allclose(np.cov(np.asarray(samples).T), np.asarray(cov), atol=2.0)

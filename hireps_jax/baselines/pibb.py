@@ -66,7 +66,12 @@ class PIBB:
     def ask(self, key, state, contexts, hp):
         del hp
         eps = jax.random.normal(key, (contexts.shape[0], self.action_dim))
-        return state.mean + eps @ jnp.linalg.cholesky(state.cov).T, ()
+        # with eigenvalues floored at min_var far below the largest, float32 Cholesky of
+        # the rebuilt Σ can fail (NaN): then a symmetric root from its eigenvectors
+        chol = jnp.linalg.cholesky(state.cov)
+        eigval, eigvec = jnp.linalg.eigh(state.cov)
+        root = jnp.where(jnp.all(jnp.isfinite(chol)), chol, eigvec * jnp.sqrt(jnp.maximum(eigval, 0.0)))
+        return state.mean + eps @ root.T, ()
 
     def tell(self, state, contexts, actions, aux, rewards, hp):
         del contexts, aux
