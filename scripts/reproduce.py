@@ -20,6 +20,7 @@ open are reported beside the claims. Usage:
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -95,7 +96,7 @@ def run_all(names, seeds, iterations, block=None):
         e = EXPERIMENTS[name]
         cfg = load_config(name, iterations)
         out = RESULTS / name
-        if '"complete"' in _read(out / "record.json"):
+        if complete(name):
             print(f"{name}: saved run found in {out}")
             continue
         t0 = time.time()
@@ -665,6 +666,77 @@ def check_ball_beam():
         "Wilson interval; pruning off; 30 seeds")]
 
 
+# ---------------------------------------------------------------- diagnoses
+
+
+def binding_by_iteration(point, ks=(1, 2, 3, 5, 10, 30)):
+    """Share of seeds whose entropy bound binds (ξ > 0, no fallback) at iterations ks."""
+    m = point["metrics"]
+    on = (m["xi"] > 1e-8) & ~m["entropy_fallback"].astype(bool)
+    return ", ".join(f"it. {k} {share(on[:, min(k, on.shape[1]) - 1])}" for k in ks)
+
+
+def diagnose_puddle():
+    pts = by_label("puddle")
+    b = pts["HiREPS bounded (κ=0.9)"]
+    lines = [f"- The entropy bound of κ = 0.9 binds (ξ > 0) in: {binding_by_iteration(b)} of "
+             "the seeds: once the two sub-policies' responsibilities have separated as far as "
+             "κ asks, the bound no longer acts, and both sub-policies are free to drift to the "
+             "detour that the first samples favour."]
+    if complete("puddle_sensitivity"):
+        sweep = by_label("puddle_sensitivity")
+        lines.append("- κ sweep (pruning off; `puddle_sensitivity`), both modes held at iteration "
+                     f"{PUDDLE_AT[0]}: " + "; ".join(
+                         f"{lab}: {share(puddle_modes(p, PUDDLE_AT[0]))}" for lab, p in sweep.items()
+                         if "prune_threshold=0.0" in lab))
+    return lines
+
+
+def cell_spread(point):
+    """Per seed: max distance between the active sub-policies' means at the end."""
+    mean, active = point["metrics"]["option_mean"][:, -1], point["metrics"]["option_active"][:, -1]
+    d = np.linalg.norm(mean[:, :, None] - mean[:, None], axis=-1)
+    both = active[:, :, None] & active[:, None]
+    return np.max(np.where(both, d, 0.0), axis=(1, 2))
+
+
+def reward_landscape_cells(task, per_dim=81):
+    """Cells of the Fig 2.5d grid (5 per action dimension) in which some action of a
+    per_dim² grid over the action box scores > -1: how many modes the task offers."""
+    import jax
+
+    low, high = np.asarray(task.action_low), np.asarray(task.action_high)
+    axes = [np.linspace(lo, hi, per_dim) for lo, hi in zip(low, high)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(low))
+    ctx = jnp.zeros((task.context_dim,))
+    r = np.asarray(jax.jit(jax.vmap(lambda a: task.reward(None, None, ctx, a, 0)))(jnp.asarray(grid)))
+    cell = np.clip(np.floor((grid - low) / (high - low) * 5), 0, 4).astype(int)
+    return sorted({tuple(int(i) for i in c) for c in cell[r > -1.0]})
+
+
+def diagnose_tetherball():
+    pts = by_label("tetherball_planar_nocontext")
+    task = registry.make("tetherball-planar", contextual=False)
+    cells = reward_landscape_cells(task)
+    lines = [f"- The task offers {len(cells)} cells of the Fig 2.5d grid with some strike "
+             f"scoring > -1 (brute force over an 81 × 81 grid of the action box): {cells}."]
+    for lab in ("HiREPS κ=∞", "HiREPS κ=0.9"):
+        p = pts[lab]
+        spread = cell_spread(p)
+        binding = f"; entropy bound binding: {binding_by_iteration(p)}" if "∞" not in lab else ""
+        lines.append(f"- {lab}: {mean_diff(p['metrics']['active_options'][:, -1])} sub-policies "
+                     f"left; the largest distance between two of them at the end is below 0.1 in "
+                     f"{share(spread < 0.1)} of the seeds{binding}.")
+    if complete("tetherball_sensitivity"):
+        lines.append("- κ and pruning sweep (`tetherball_sensitivity`), modes (Fig 2.5d): " + "; ".join(
+            f"{lab}: {mean_diff(tetherball_mode_count(p, task))}"
+            for lab, p in by_label("tetherball_sensitivity").items()))
+    return lines
+
+
+DIAGNOSES = {"puddle": diagnose_puddle, "tetherball-planar": diagnose_tetherball}
+
+
 CHECKS = {
     "bimodal": (check_bimodal, ["bimodal"]),
     "puddle": (check_puddle, ["puddle"]),
@@ -789,7 +861,20 @@ def _read(path: Path) -> str:
 
 
 def complete(name):
-    return '"complete"' in _read(RESULTS / name / "record.json")
+    """The run's record says the whole run (every group) is complete."""
+    text = _read(RESULTS / name / "record.json")
+    return bool(text) and json.loads(text).get("status") == "complete"
+
+
+def diagnoses(rows) -> list[str]:
+    """Per check with a row that does not hold (or is not decided): the per-seed
+    traces and sweeps behind it (`DIAGNOSES`)."""
+    out = []
+    for key, fn in DIAGNOSES.items():
+        own = [r for r in rows if r.exp == key]
+        if own and all(r.verdict != NOT_RUN for r in own) and any(r.verdict != HOLDS for r in own):
+            out += [f"### {key}", "", *fn(), ""]
+    return out or ["(none)", ""]
 
 
 def write_report():
@@ -827,9 +912,13 @@ def write_report():
     if shortened:
         lines += ["**Shortened runs — these numbers do not test the thesis' settings:** "
                   + "; ".join(shortened) + ". A check at a later iteration uses the last one.", ""]
+    machines: dict = {}
+    for n, r in records.items():
+        host, dev = r.get("host", {}), r.get("device", {})
+        machines.setdefault(f"{dev.get('kind', '?')} (host {host.get('cpu', '?')}, "
+                            f"{host.get('cpus', '?')} cores)", []).append(n)
     lines += [
-        f"- Machine: {env.get('host', {}).get('cpu', '?')}, {env.get('host', {}).get('cpus', '?')} "
-        f"cores, device {env.get('device', {}).get('kind', '?')}",
+        "- Machines: " + "; ".join(f"{m} for {', '.join(ns)}" for m, ns in machines.items()),
         "- Seeds per point (0..n-1): " + "; ".join(
             f"{n} for {', '.join(k for k, r in records.items() if r.get('seeds') == n)}"
             for n in sorted({r.get("seeds") for r in records.values()}, key=str)),
@@ -850,6 +939,9 @@ def write_report():
         "",
         MECHANISM,
         "",
+        "## Diagnosis of the rows that do not hold",
+        "",
+        *diagnoses(rows),
         "## Sensitivity sweeps (settings the thesis leaves open)",
         "",
     ]
