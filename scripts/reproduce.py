@@ -757,7 +757,8 @@ ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-
 
 
 def bimodal_measures(point):
-    return [f"both goals at it. {k}: {share(goals_held(point, k) == 2)}" for k in QUICKLY]
+    last = point["metrics"]["reward"].shape[1]
+    return [f"both goals at it. {k}: {share(goals_held(point, k) == 2)}" for k in (*QUICKLY, last)]
 
 
 def puddle_measures(point):
@@ -866,14 +867,33 @@ def complete(name):
     return bool(text) and json.loads(text).get("status") == "complete"
 
 
-def diagnoses(rows) -> list[str]:
-    """Per check with a row that does not hold (or is not decided): the per-seed
-    traces and sweeps behind it (`DIAGNOSES`)."""
+def solver_traces(names) -> list[str]:
+    """Per point of the runs `names`: the share of (seed, iteration) updates whose dual
+    fell back to the KL-only weights, and the active sub-policies at the end."""
     out = []
-    for key, fn in DIAGNOSES.items():
+    for n in names:
+        for lab, p in by_label(n).items():
+            m = p["metrics"]
+            if "entropy_fallback" not in m:
+                continue
+            fb = np.asarray(m["entropy_fallback"], bool).reshape(m["reward"].shape[:2] + (-1,))
+            active = m["active_options"][:, -1].reshape(len(fb), -1).mean(axis=1)
+            out.append(f"- {n} / {lab}: dual fell back to KL-only weights in "
+                       f"{fb.any(axis=2).mean():.1%} of the seed × iteration updates; "
+                       f"{mean_diff(active)} active sub-policies at the end.")
+    return out
+
+
+def diagnoses(rows) -> list[str]:
+    """Per check with a row that does not hold (or is not decided): the traces of
+    the dual solves (every check) and the claim-specific traces and sweeps of
+    `DIAGNOSES`."""
+    out = []
+    for key, (_, names) in CHECKS.items():
         own = [r for r in rows if r.exp == key]
         if own and all(r.verdict != NOT_RUN for r in own) and any(r.verdict != HOLDS for r in own):
-            out += [f"### {key}", "", *fn(), ""]
+            specific = DIAGNOSES[key]() if key in DIAGNOSES else []
+            out += [f"### {key}", "", *specific, *solver_traces(names), ""]
     return out or ["(none)", ""]
 
 
