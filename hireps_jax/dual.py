@@ -213,7 +213,7 @@ def _standardise(problem: DualProblem):
     return problem._replace(rewards=rewards), mean, scale, constant
 
 
-def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
+def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32, eta0=None):
     """L-BFGS (optax, zoom line search) of value(η (K,), ξ (K,), θ (K, dv)) over
     x = (≈log η, logit(ξ / ξ_max), θ); `on` (K,) says where the entropy term is.
 
@@ -246,6 +246,8 @@ def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.flo
         return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(g_xi**2) + jnp.sum(grad_x[2 * k :] ** 2))
 
     x0 = jnp.zeros((2 * k + k * dv,), dtype).at[k : 2 * k].set(-jnp.log(XI_MAX))  # ξ ≈ 1
+    if eta0 is not None:  # η = eta0 through the tanh bound
+        x0 = x0.at[:k].set(LOG_BOUND * jnp.arctanh(jnp.clip(jnp.log(eta0) / LOG_BOUND, -0.99, 0.99)))
     opt = optax.lbfgs()
     value_and_grad = optax.value_and_grad_from_state(f)
 
@@ -279,7 +281,7 @@ def _minimise_optax(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.flo
     return unpack(x), otu.tree_get(state, "count"), jnp.isfinite(err) & (err < ACCEPT * tol)
 
 
-def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
+def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32, eta0=None):
     """jaxopt.LBFGSB of value(η, ξ, θ) on x = (η, ξ, θ) with η ∈ [e^-30, e^30],
     ξ ∈ [0, ξ_max] (ξ pinned to 0 where `on` is False)."""
     k = stages
@@ -290,6 +292,8 @@ def _minimise_lbfgsb(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
     n = 2 * k + k * dv
     x0 = jnp.zeros((n,), dtype).at[: 2 * k].set(1.0)
     x0 = x0.at[k : 2 * k].set(jnp.where(on, 1.0, 0.0))
+    if eta0 is not None:
+        x0 = x0.at[:k].set(jnp.clip(eta0, jnp.exp(-LOG_BOUND), jnp.exp(LOG_BOUND)))
     lower = jnp.full((n,), -jnp.inf, dtype).at[:k].set(jnp.exp(-LOG_BOUND)).at[k : 2 * k].set(0.0)
     upper = jnp.full((n,), jnp.inf, dtype).at[:k].set(jnp.exp(LOG_BOUND))
     upper = upper.at[k : 2 * k].set(jnp.where(on, XI_MAX, 0.0))
@@ -304,7 +308,7 @@ NEWTON_STEPS = 20  # fixed trip count: every problem of a batch costs the same
 LINE_SEARCH = 10  # step sizes 1, 1/2, ..., 2^-9, all evaluated, the best taken
 
 
-def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32):
+def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.float32, eta0=None):
     """Damped projected Newton of value(η (K,), ξ (K,), θ (K, dv)) over
     x = (log η, ξ, θ) in the box log η ∈ [-LOG_BOUND, LOG_BOUND], ξ ∈ [0, ξ_max],
     with a fixed trip count (`NEWTON_STEPS`; `maxiter` is not used).
@@ -321,7 +325,8 @@ def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
     quadratically (a log ξ would creep towards 0 by one unit per step). A
     vmapped batch runs exactly the same work per problem. Converged: the
     projected gradient in (η, ξ, θ) is below ACCEPT·tol, the same test as the
-    other minimisers. Returns ((η, ξ, θ), steps, converged).
+    other minimisers. `eta0` (K,): where η starts (default 1; every minimiser
+    takes it). Returns ((η, ξ, θ), steps, converged).
     """
     k = stages
     n = 2 * k + k * dv
@@ -375,7 +380,9 @@ def _minimise_newton(value, stages: int, dv: int, on, maxiter, tol, dtype=jnp.fl
         g_eta = grad[:k] / jnp.exp(x[:k])  # ∂g/∂η = (∂g/∂log η) / η
         return jnp.sqrt(jnp.sum(g_eta**2) + jnp.sum(grad[k:] ** 2))
 
-    x0 = jnp.zeros((n,), dtype)  # η = 1, ξ = 0, θ = 0
+    x0 = jnp.zeros((n,), dtype)  # η = 1 (or eta0), ξ = 0, θ = 0
+    if eta0 is not None:
+        x0 = x0.at[:k].set(jnp.clip(jnp.log(eta0), -LOG_BOUND, LOG_BOUND))
     x = jax.lax.fori_loop(0, NEWTON_STEPS, step, x0)
     err = raw_error(x)
     return unpack(x), jnp.int32(NEWTON_STEPS), jnp.isfinite(err) & (err < ACCEPT * tol)

@@ -78,7 +78,9 @@ def solve(
     entropy_fallback; value, iterations and converged are scalars.
 
     Each stage's entropy bound is first raised to what its KL bound allows
-    (`dual._feasible_kappa`). If the joint solve fails, every stage falls back
+    (`dual._feasible_kappa`). The minimiser starts each η_k at the KL-only
+    temperature of the stage's return-to-go (a stage whose rewards vary little
+    needs an η_k orders of magnitude below the others'). If the joint solve fails, every stage falls back
     to KL-bounded weights on its standardised return-to-go Σ_{j≥k} r_j (η_k by
     bisection, θ = 0, no entropy bound; `entropy_fallback` set on all stages).
     """
@@ -98,8 +100,13 @@ def solve(
     def value(eta, xi, theta):
         return staged_value(std, eta, xi, theta) + 0.5 * l2 * jnp.sum(theta**2)
 
+    # the KL-only temperatures of each stage's return-to-go: the fallback below, and
+    # a start for η of the same scale
+    to_go = jnp.flip(jnp.cumsum(jnp.flip(st.rewards, 0), axis=0), 0)
+    gains = jnp.broadcast_to(to_go[..., None], st.valid.shape)
+    log_eta0, log_w0, kl0 = jax.vmap(dual._bisect_eta)(st, gains)
     (eta, xi, theta), iterations, converged = dual.MINIMISERS[solver](
-        value, k, dv, on, maxiter, tol, st.rewards.dtype
+        value, k, dv, on, maxiter, tol, st.rewards.dtype, eta0=jnp.exp(log_eta0)
     )
     xi = jnp.where(on, xi, 0.0)
     theta_next = jnp.concatenate([theta[1:], jnp.zeros_like(theta[:1])])
@@ -110,9 +117,6 @@ def solve(
     converged = (converged | (jnp.all(met) & matched)) & jnp.all(finite)
 
     # fallback: per-stage REPS on the return-to-go, no value function, no entropy bound
-    to_go = jnp.flip(jnp.cumsum(jnp.flip(st.rewards, 0), axis=0), 0)
-    gains = jnp.broadcast_to(to_go[..., None], st.valid.shape)
-    log_eta0, log_w0, kl0 = jax.vmap(dual._bisect_eta)(st, gains)
     fallback = ~converged
     log_w = jnp.where(fallback, log_w0, log_w)
     eta = jnp.where(fallback, jnp.exp(log_eta0), eta)
