@@ -474,13 +474,14 @@ def runner_markdown(tables: list[list[dict]]) -> list[str]:
         "Real runs, all seeds in one vmapped block: the share of updates (seed × iteration) "
         "whose entropy-bounded solve fell back to the KL-only weights (`entropy_fallback`; "
         "A.26: any stage), the share whose solution was not accepted (`converged` false), "
-        "and the run's wall time after compilation. Configs as in `configs/` with "
+        "and the run's wall time after compilation; each table's configs (`--configs`) with "
         "`algorithm.solver` set.",
         "",
     ]
     for rows in tables:
         r0 = rows[0]
-        out += [f"Commit {r0['commit']}, {r0['device']}, jax {r0['jax']}, {r0['seeds']} seeds:", "",
+        out += [f"Commit {r0['commit']}, {r0['device']}, jax {r0['jax']}, {r0['seeds']} seeds, "
+                f"configs: {r0.get('configs', 'configs/')}:", "",
                 "| dual | solver | iterations | updates | fallback | not converged | wall s |",
                 "|---|---|---|---|---|---|---|"]
         out += [f"| {r['dual']} | {r['solver']} | {r['iterations']} | {r['updates']} | "
@@ -617,9 +618,10 @@ def main(argv=None):
                     help="the commit of the code measured, where git cannot tell (a copy)")
     args = ap.parse_args(argv)
     if args.runner_only is not None:
+        commit = args.commit or _git_commit()  # before measuring: the code now imported
         rows = runner_rates(args.runner_seeds or 10, configs=args.configs)
         for r in rows:
-            r.update(commit=args.commit or _git_commit(), jax=jax.__version__)
+            r.update(commit=commit, jax=jax.__version__, configs=str(args.configs))
         write_atomic(args.runner_only, json.dumps(rows, indent=1))
         print(f"wrote {args.runner_only}")
         return
@@ -698,7 +700,7 @@ def main(argv=None):
     if args.runner_seeds > 0:
         measured = runner_rates(args.runner_seeds, configs=args.configs)
         for r in measured:
-            r.update(commit=meta["commit"], jax=jax.__version__)
+            r.update(commit=meta["commit"], jax=jax.__version__, configs=str(args.configs))
         meta["runner_tables"].append(measured)
     meta["runtime"] = time.perf_counter() - start
     meta["scales"] = list(scales)
