@@ -79,6 +79,7 @@ EXPERIMENTS = {
     "puddle_sensitivity": Exp("puddle.toml", {
         "hyperparameters.kappa": [0.5, 0.7, 0.9, INF], "algorithm.prune_threshold": [0.0, 1e-4]},
         False),
+    "viapoint_solver": Exp("viapoint_seq.toml", {"algorithm.solver": ["optax"]}),
     "tetherball_sensitivity": Exp("tetherball_planar_nocontext.toml", {
         "hyperparameters.kappa": [0.3, 0.5, 0.7, 0.9, INF], "algorithm.prune_threshold": [0.0, 1e-4]},
         False),
@@ -774,10 +775,19 @@ def tetherball_measures(point):
             f"AUC {mean_diff(auc(point))}"]
 
 
+def viapoint_measures(point):
+    m = point["metrics"]
+    fb = np.asarray(m["entropy_fallback"], bool).reshape(m["reward"].shape[:2] + (-1,))
+    return [f"AUC {mean_diff(auc(point))}", f"final {mean_diff(final(point))}",
+            f"dual fell back in {fb.any(axis=2).mean():.1%} of the updates"]
+
+
 SENSITIVITY = {
     "bimodal_sensitivity": ("bimodal, bounded HiREPS: samples per iteration, forced samples per "
                             "option (§2.8.1), pruning and κ", bimodal_measures),
     "puddle_sensitivity": ("puddle, bounded HiREPS: κ and pruning", puddle_measures),
+    "viapoint_solver": ("via-point sequencing, both variants with the optax L-BFGS dual "
+                        "(fewer A.26 fallbacks than Newton)", viapoint_measures),
     "tetherball_sensitivity": ("tetherball-planar without context, bounded HiREPS: κ and "
                                "pruning", tetherball_measures),
 }
