@@ -735,7 +735,33 @@ def diagnose_tetherball():
     return lines
 
 
-DIAGNOSES = {"puddle": diagnose_puddle, "tetherball-planar": diagnose_tetherball}
+def per_seed_quantiles(x, qs=(10, 50, 90)):
+    return ", ".join(f"{q}th {fmt(v)}" for q, v in zip(qs, np.percentile(x, qs)))
+
+
+def diagnose_pendulum():
+    lines = []
+    for lab, p in by_label("pendulum_options").items():
+        end = final(p, "reward_eval_end")
+        lines.append(f"- {lab}: per-seed reward over the evaluation's last fifth (last 5 "
+                     f"iterations): {per_seed_quantiles(end)}; upright (> {UPRIGHT:.0f}) in "
+                     f"{share(end > UPRIGHT)}: the outcome splits by seed into swung up and "
+                     "not, for one linear sub-policy too.")
+    return lines
+
+
+def diagnose_ball_beam():
+    p = by_label("ball_beam")["ball_beam"]
+    x = p["metrics"]["reward_eval_end"]
+    ks = [k for k in (5, 10, 20, x.shape[1]) if k <= x.shape[1]]
+    return ["- Share of seeds balancing (reward per decision over the evaluation's last fifth > "
+            f"{BALANCED}) at iteration " + ", ".join(f"{k}: {share(at(p, 'reward_eval_end', k) > BALANCED)}"
+                                                     for k in ks)
+            + f"; per-seed reward at iteration 10: {per_seed_quantiles(at(p, 'reward_eval_end', 10))}."]
+
+
+DIAGNOSES = {"puddle": diagnose_puddle, "tetherball-planar": diagnose_tetherball,
+             "pendulum-inf": diagnose_pendulum, "ball-beam": diagnose_ball_beam}
 
 
 CHECKS = {
