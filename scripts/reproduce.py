@@ -951,6 +951,8 @@ def write_report():
                         **FIGURES.get(n, {"metrics": REWARD}))
     shortened = [f"{n} ({iterations_of(n)} of {load_config(n).iterations} iterations)"
                  for n in records if iterations_of(n) != load_config(n).iterations]
+    fewer = [f"{n} ({r.get('seeds')} of {load_config(n).seeds} seeds)"
+             for n, r in records.items() if r.get("seeds") != load_config(n).seeds]
     env = next(iter(records.values()), {})
     counts = {v: sum(r.verdict == v for r in rows) for v in (HOLDS, FAILS, UNDECIDED, NOT_RUN)}
     lines = [
@@ -968,6 +970,9 @@ def write_report():
     if shortened:
         lines += ["**Shortened runs — these numbers do not test the thesis' settings:** "
                   + "; ".join(shortened) + ". A check at a later iteration uses the last one.", ""]
+    if fewer:
+        lines += ["**Runs with fewer seeds than their config asks** (their intervals are wider, "
+                  "more verdicts stay undecided): " + "; ".join(fewer) + ".", ""]
     machines: dict = {}
     for n, r in records.items():
         host, dev = r.get("host", {}), r.get("device", {})
