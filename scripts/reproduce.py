@@ -813,7 +813,7 @@ SENSITIVITY = {
                             "option (§2.8.1), pruning and κ", bimodal_measures),
     "puddle_sensitivity": ("puddle, bounded HiREPS: κ and pruning", puddle_measures),
     "viapoint_solver": ("via-point sequencing, both variants with the optax L-BFGS dual "
-                        "(fewer A.26 fallbacks than Newton)", viapoint_measures),
+                        "instead of Newton: does the A.26 solver decide the row?", viapoint_measures),
     "tetherball_sensitivity": ("tetherball-planar without context, bounded HiREPS: κ and "
                                "pruning", tetherball_measures),
 }
