@@ -302,3 +302,26 @@ def test_build_and_unknown_type():
     assert "polynomial" in msg
     for name in ("constant", "linear", "squared", "fourier", "rbf"):
         assert name in msg
+
+
+def test_weighted_fit_stays_finite_with_weight_on_few_samples():
+    """Weight on 1-3 of 60 samples (the rest ~1e-30, as a softmax leaves them) with a
+    6-D context: the weighted Gram matrix is singular up to the ridge, and float32
+    Cholesky of it returned NaN in 21 of these 2000 cases before the retry."""
+    from hireps_jax.policies.gaussian import weighted_fit
+
+    rng = np.random.default_rng(0)
+    b, n, ds = 2000, 60, 6
+    ctx = rng.standard_normal((b, n, ds)) * rng.uniform(0.1, 10, (b, 1, 1))
+    act = rng.standard_normal((b, n, 1))
+    w = 10.0 ** rng.uniform(-40, -20, (b, n))
+    for i in range(b):
+        k = int(rng.integers(1, 4))
+        idx = rng.choice(n, k, replace=False)
+        w[i, idx] = rng.uniform(size=k) * 10.0 ** rng.uniform(-30, 0)
+    prior = (jnp.zeros(1), jnp.zeros((1, ds)), jnp.eye(1))
+    fit = jax.jit(jax.vmap(lambda c, a, ww: weighted_fit(c, a, ww, prior, 1.0, 1e-6)))
+    mu, gain, cov = fit(*(jnp.asarray(x, jnp.float32) for x in (ctx, act, w)))
+    assert np.isfinite(np.asarray(mu)).all() and np.isfinite(np.asarray(gain)).all()
+    assert np.isfinite(np.asarray(cov)).all()
+    assert np.all(np.linalg.eigvalsh(np.asarray(cov)) > 0)

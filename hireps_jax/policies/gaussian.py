@@ -38,6 +38,7 @@ def logpdf_batch(mu, gain, cov, contexts, actions):
 
 
 REL_FLOOR = 1e-5  # relative floor: condition number ≲ 1e5, so float32 Cholesky stays finite
+RIDGE_RETRY = 1e-3  # relative ridge of the second solve of `weighted_fit` (condition ≲ 1e3)
 
 
 def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=1e-6):
@@ -48,8 +49,11 @@ def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=
     number of samples is below the action dimension (§2.8.4): a prior blend
     Σ = (n_eff Σ_ML + ν Σ_old) / (n_eff + ν), with n_eff = (Σw)² / Σw² the Kish
     effective sample size and ν = `cov_prior`, and a floor (`cov_floor` +
-    REL_FLOOR · tr Σ / d)·I, which keeps Σ well-conditioned in float32. An
-    option whose weights are all zero keeps its old parameters.
+    REL_FLOOR · tr Σ / d)·I, which keeps Σ well-conditioned in float32. If the
+    Gram matrix of the weighted design is too ill-conditioned for float32 Cholesky
+    (weight on fewer samples than 1 + ds), the regression is solved again with the
+    ridge RIDGE_RETRY. An option whose weights are all zero, or whose fit is still
+    not finite, keeps its old parameters.
 
     Args:
       contexts: (N, ds); actions: (N, da); weights: (N,) non-negative.
@@ -65,8 +69,17 @@ def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=
     design = jnp.concatenate([jnp.ones((n, 1), contexts.dtype), contexts], axis=1)
     gram = design.T @ (w[:, None] * design)
     scale = jnp.maximum(jnp.trace(gram) / (ds + 1), 1e-12)
-    gram = gram + ridge * scale * jnp.diag(jnp.ones(ds + 1).at[0].set(0.0)) + 1e-12 * jnp.eye(ds + 1)
-    coef = cho_solve((jnp.linalg.cholesky(gram), True), design.T @ (w[:, None] * actions))
+    rhs = design.T @ (w[:, None] * actions)
+
+    def solve(r):
+        g = gram + r * scale * jnp.diag(jnp.ones(ds + 1).at[0].set(0.0)) + 1e-12 * jnp.eye(ds + 1)
+        return cho_solve((jnp.linalg.cholesky(g), True), rhs)
+
+    # weight on fewer samples than the design has columns leaves the Gram matrix
+    # singular up to the ridge, and float32 Cholesky can then return NaN: solve again
+    # with a ridge that keeps the condition number within float32
+    coef = solve(ridge)
+    coef = jnp.where(jnp.all(jnp.isfinite(coef)), coef, solve(RIDGE_RETRY))
     mu, gain = coef[0], coef[1:].T
     resid = actions - design @ coef
     cov_ml = resid.T @ (w[:, None] * resid)
@@ -75,5 +88,6 @@ def weighted_fit(contexts, actions, weights, prior, cov_prior, cov_floor, ridge=
     d = cov.shape[0]
     floor = cov_floor + REL_FLOOR * jnp.trace(cov) / d
     cov = 0.5 * (cov + cov.T) + floor * jnp.eye(d, dtype=cov.dtype)
+    usable = usable & jnp.all(jnp.isfinite(coef)) & jnp.all(jnp.isfinite(cov))
     keep = lambda new, old: jnp.where(usable, new, old)  # noqa: E731
     return keep(mu, mu_old), keep(gain, gain_old), keep(cov, cov_old)
