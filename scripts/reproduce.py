@@ -801,11 +801,17 @@ def tetherball_measures(point):
             f"AUC {mean_diff(auc(point))}"]
 
 
-def viapoint_measures(point):
+def fallback_share(point) -> float:
+    """Share of the (seed, iteration) updates whose dual (any stage) fell back to the
+    KL-only weights."""
     m = point["metrics"]
     fb = np.asarray(m["entropy_fallback"], bool).reshape(m["reward"].shape[:2] + (-1,))
+    return float(fb.any(axis=2).mean())
+
+
+def viapoint_measures(point):
     return [f"AUC {mean_diff(auc(point))}", f"final {mean_diff(final(point))}",
-            f"dual fell back in {fb.any(axis=2).mean():.1%} of the updates"]
+            f"dual fell back in {fallback_share(point):.1%} of the updates"]
 
 
 SENSITIVITY = {
@@ -912,10 +918,9 @@ def solver_traces(names) -> list[str]:
             m = p["metrics"]
             if "entropy_fallback" not in m:
                 continue
-            fb = np.asarray(m["entropy_fallback"], bool).reshape(m["reward"].shape[:2] + (-1,))
-            active = m["active_options"][:, -1].reshape(len(fb), -1).mean(axis=1)
+            active = m["active_options"][:, -1].reshape(len(m["reward"]), -1).mean(axis=1)
             out.append(f"- {n} / {lab}: dual fell back to KL-only weights in "
-                       f"{fb.any(axis=2).mean():.1%} of the seed × iteration updates; "
+                       f"{fallback_share(p):.1%} of the seed × iteration updates; "
                        f"{mean_diff(active)} active sub-policies at the end.")
     return out
 
