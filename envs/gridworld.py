@@ -32,12 +32,11 @@ absorbing in `transition_matrix`. `GridWorld` is a frozen, hashable dataclass, s
 be closed over or passed as a static argument to `jax.jit`; `reset`, `step`, `move` and
 `rollout` are pure and vmap over keys, states and actions.
 
-The gridworlds are not entered into `hireps_jax.registry`: the registry itself would take
-any factory, but everything that looks tasks up there (the config runner, `hireps tasks`,
-the Gymnasium and Brax interfaces) expects a continuous action box. Build them here:
+The built-in maps are registered as the task "gridworld" (`GridWorldTask`, parameter
+`world`), which the engine runs with setting = "options" (configs/gridworld_*.toml):
 
-    from hireps_envs import gridworld
-    world = gridworld.make("two-rooms")
+    from hireps_jax import registry
+    world = registry.make("gridworld", world="two-rooms")   # or gridworld.make("two-rooms")
 """
 
 from __future__ import annotations
@@ -301,6 +300,10 @@ class GridWorld:
         executed = jax.random.categorical(key, logits)
         return jnp.asarray(self.next_cell)[state, executed]
 
+    def init(self, key: jax.Array) -> tuple:
+        """The per-seed task state of the engine's task protocol: a gridworld has none."""
+        return ()
+
     def reset(self, key: jax.Array | None = None) -> GridState:
         """The start of an episode (deterministic: the start cell)."""
         del key
@@ -370,3 +373,24 @@ __all__ = [
     "names",
     "value_iteration",
 ]
+
+
+@dataclasses.dataclass(frozen=True)
+class GridWorldTask(GridWorld):
+    """Gridworld of §3.5.2 by name (world: two-rooms, corridors, obstacles); run with setting = "options".
+
+    The registered form of the built-in maps (`LAYOUTS`): `world` picks the map, the
+    other parameters are those of `GridWorld`.
+    """
+
+    rows: tuple[str, ...] = dataclasses.field(default=(), init=False)
+    name: str = dataclasses.field(default="", init=False)
+    world: str = "two-rooms"
+
+    def __post_init__(self):
+        if self.world not in LAYOUTS:
+            raise ValueError(f"unknown gridworld layout world = {self.world!r}; known layouts: "
+                             f"{', '.join(LAYOUTS)}")
+        object.__setattr__(self, "rows", LAYOUTS[self.world])
+        object.__setattr__(self, "name", self.world)
+        super().__post_init__()

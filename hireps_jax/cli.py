@@ -168,6 +168,7 @@ def tasks():
     """List the registered tasks, their parameters and action boxes (actions outside
     the box are clipped before they are executed; the metric `clipped` counts them)."""
     from hireps_jax import registry
+    from hireps_jax.options.tabular_rl import TabularWorld
     from hireps_jax.step_task import StepTask
 
     for name, description in registry.list_tasks().items():
@@ -177,6 +178,10 @@ def tasks():
         except (registry.TaskParamError, TypeError, ValueError) as err:
             typer.echo(f"{name:20s} {description}\n{'':20s} parameters: {params}\n"
                        f"{'':20s} (cannot be built with its defaults: {err})")
+            continue
+        if isinstance(task, TabularWorld):
+            typer.echo(f"{name:20s} {description}\n{'':20s} tabular world ({task.n_states} states, "
+                       f"{task.n_actions} actions; setting = \"options\"); parameters: {params}")
             continue
         kind = f"step task, {task.n_stages} stage(s)" if isinstance(task, StepTask) else "episodic"
         box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.action_low, task.action_high))

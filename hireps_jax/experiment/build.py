@@ -6,10 +6,16 @@ from __future__ import annotations
 from hireps_jax import features, registry
 from hireps_jax.experiment.config import ExperimentConfig
 from hireps_jax.experiment.runner import Experiment
-from hireps_jax.experiment.step_runner import InfiniteExperiment, OptionsExperiment, SequencingExperiment
+from hireps_jax.experiment.step_runner import (
+    InfiniteExperiment,
+    OptionsExperiment,
+    SequencingExperiment,
+    TabularOptionsExperiment,
+)
 from hireps_jax.hireps import HiREPS
 from hireps_jax.infinite import InfiniteHiREPS
 from hireps_jax.options.learner import OptionREPS
+from hireps_jax.options import tabular_rl
 from hireps_jax.options.model import LinearGaussian, OptionModel
 from hireps_jax.policies.kmeans import box_gating
 from hireps_jax.sequencing import SequencingHiREPS
@@ -25,6 +31,8 @@ def learner(cfg: ExperimentConfig, task):
     if cfg.setting == "infinite":
         core = _hireps(cfg, task, task.state_dim, cfg.samples_per_iteration * a.max_steps)
         return InfiniteHiREPS(core, cfg.samples_per_iteration, a.reset_probability)
+    if cfg.setting == "options" and isinstance(task, tabular_rl.TabularWorld):
+        return _tabular(cfg, task)
     if cfg.setting == "options":
         return _options(cfg, task)
     init_mean = tuple(a.init_mean) if a.init_mean is not None else _box_centre(task)
@@ -66,6 +74,19 @@ def _options(cfg: ExperimentConfig, task) -> OptionREPS:
         solver=a.solver,
         solver_maxiter=a.solver_maxiter,
     )
+
+
+def _tabular(cfg: ExperimentConfig, task) -> tabular_rl.TabularOptionRL:
+    """Tabular activation and terminations, state-independent multinomial sub-policies
+    (§3.5.2); `samples_per_iteration` episodes per iteration."""
+    a = cfg.algorithm
+    return tabular_rl.TabularOptionRL(task.n_states, tabular_rl.Config(
+        n_options=1 if a.name == "reps" else a.options,
+        em_iterations=a.em_iterations or 3,
+        episodes=cfg.samples_per_iteration,
+        estimator=a.estimator or "lspi",
+        learn_terminations=True if a.learn_terminations is None else a.learn_terminations,
+    ))
 
 
 def _hireps(cfg: ExperimentConfig, task, context_dim: int, samples: int) -> HiREPS:
@@ -118,14 +139,17 @@ _RUNNERS = {
 
 def experiment(cfg: ExperimentConfig):
     task = registry.make(cfg.task.name, **cfg.task.params)
-    run = _RUNNERS[cfg.setting]
+    tabular = cfg.setting == "options" and isinstance(task, tabular_rl.TabularWorld)
+    run = TabularOptionsExperiment if tabular else _RUNNERS[cfg.setting]
     return run(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts)
 
 
 def hyperparameters(cfg: ExperimentConfig, learner_) -> dict[str, float]:
-    """The learner's traced hyperparameters, valued from the config."""
+    """The learner's traced hyperparameters, valued from the config (the learner's
+    defaults for those the config leaves unset)."""
     values = cfg.hyperparameters.model_dump()
-    return {name: float(values[name]) for name in learner_.hyperparameters()}
+    return {name: float(values[name] if values.get(name) is not None else default)
+            for name, default in learner_.hyperparameters().items()}
 
 
 def _state_box(task):

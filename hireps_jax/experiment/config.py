@@ -12,7 +12,7 @@ import copy
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
@@ -41,7 +41,23 @@ class TaskConfig(BaseModel):
         return dict(self.model_extra or {})
 
 
-class AlgorithmConfig(_Strict):
+class _AddedWhenSet(_Strict):
+    """Fields named in `ADDED` came after runs were saved: they default to None and are
+    dumped only when set, so the identities of those runs (`sweep.identity`) still
+    compare equal."""
+
+    ADDED: ClassVar[tuple[str, ...]] = ()
+
+    @model_serializer(mode="wrap")
+    def _dump_set_additions(self, handler):
+        d = handler(self)
+        for key in self.ADDED:
+            if d.get(key) is None:
+                d.pop(key, None)
+        return d
+
+
+class AlgorithmConfig(_AddedWhenSet):
     name: Literal["hireps", "reps", "cma_es", "xnes", "snes", "pibb"] = "hireps"
     options: int = Field(1, ge=1, description="number of sub-policies O")
     entropy: Literal["relative", "absolute", "off"] = "relative"
@@ -77,24 +93,19 @@ class AlgorithmConfig(_Strict):
     reset_probability: float = Field(0.02, gt=0.0, le=1.0, description="infinite: ρ per decision")
     max_steps: int = Field(150, ge=1, description="infinite, options: decisions per rollout array")
     em_iterations: int | None = Field(
-        None, ge=1, description="options: Baum-Welch steps per policy update; default 5"
+        None, ge=1, description="options: Baum-Welch steps per policy update; default 5 (3 on a tabular world)"
+    )
+    estimator: Literal["lspi", "q-learning"] | None = Field(
+        None, description="options on a tabular world: Q for the RL weights by LSPI (default) or Q-learning"
+    )
+    learn_terminations: bool | None = Field(
+        None, description="options on a tabular world: false fixes β ≡ 1 (Fig 3.6b); default true"
     )
 
-    @model_serializer(mode="wrap")
-    def _dump_set_additions(self, handler):
-        """Settings added after runs were saved (`_ADDED`) are dumped only when set, so
-        the identities of those runs (`sweep.identity`) still compare equal."""
-        d = handler(self)
-        for key in _ADDED:
-            if d.get(key) is None:
-                d.pop(key, None)
-        return d
+    ADDED = ("em_iterations", "estimator", "learn_terminations")
 
 
-_ADDED = ("em_iterations",)
-
-
-class Hyperparameters(_Strict):
+class Hyperparameters(_AddedWhenSet):
     """Traced, vmappable numbers. Which ones an algorithm reads: see `hireps tasks`."""
 
     epsilon: float = Field(1.0, gt=0.0, description="KL bound ε")
@@ -103,6 +114,19 @@ class Hyperparameters(_Strict):
     init_mean_std: float = Field(0.0, ge=0.0, description="std of initial option means, Σ_μ")
     h: float = Field(10.0, gt=0.0, description="PI^BB eliteness")
     min_var: float = Field(1e-6, gt=0.0, description="PI^BB covariance floor")
+    # options on a tabular world (`hireps_jax.options.tabular_rl.Hyper`; unset: its defaults)
+    alpha: float | None = Field(None, gt=0.0, le=1.0, description="policy learning rate α (§3.5.2: 0.1)")
+    eta: float | None = Field(None, gt=0.0, description="temperature η of the weights exp((Q - V)/η)")
+    gamma: float | None = Field(None, gt=0.0, lt=1.0, description="discount of LSPI and Q-learning")
+    q_step: float | None = Field(None, gt=0.0, le=1.0, description="Q-learning step size")
+    ridge: float | None = Field(None, gt=0.0, description="LSTDQ ridge")
+    termination_prior: float | None = Field(None, gt=0.0, lt=1.0, description="initial β_o(s) (Fig 3.6a)")
+    init_scale: float | None = Field(None, ge=0.0, description="sd of the initial sub-policy logits")
+    pseudo_count: float | None = Field(None, gt=0.0, description="Dirichlet/Beta prior of the M-step")
+    q_init: float | None = Field(None, description="initial Q and LSTDQ ridge target")
+
+    ADDED = ("alpha", "eta", "gamma", "q_step", "ridge", "termination_prior", "init_scale",
+             "pseudo_count", "q_init")
 
 
 class ExperimentConfig(_Strict):
@@ -250,6 +274,16 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
     problems = []
     from hireps_jax.step_task import StepTask
 
+    from hireps_jax.options.tabular_rl import TabularWorld
+
+    if isinstance(task, TabularWorld):
+        return _check_tabular(cfg, source)
+    tabular = [f"algorithm.{k}" for k in ("estimator", "learn_terminations") if getattr(a, k) is not None]
+    tabular += [f"hyperparameters.{k}" for k in Hyperparameters.ADDED
+                if getattr(cfg.hyperparameters, k) is not None]
+    if tabular:
+        problems.append(f"{', '.join(tabular)}: read only by setting = \"options\" on a tabular "
+                        f"task (e.g. gridworld); task {cfg.task.name!r} is not one, remove them")
     step_based = isinstance(task, StepTask)
     if cfg.setting == "episodic" and step_based:
         problems.append(
@@ -291,5 +325,26 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         )
     if math.isinf(cfg.hyperparameters.epsilon):
         problems.append("hyperparameters.epsilon must be finite")
+    if problems:
+        raise ConfigError("\n".join(f"{source}: {p}" for p in problems))
+
+
+def _check_tabular(cfg: ExperimentConfig, source: str) -> None:
+    """A tabular task (§3.5.2): only setting = "options" reads it; the continuous-action
+    settings of the algorithm do not apply."""
+    a, problems = cfg.algorithm, []
+    if cfg.setting != "options":
+        problems.append(f"task {cfg.task.name!r} is a tabular world; set setting = \"options\"")
+    if a.name not in ("hireps", "reps"):
+        problems.append("a tabular world needs algorithm.name = \"hireps\" (options) or \"reps\" (1 option)")
+    if a.name == "reps" and a.options != 1:
+        problems.append("algorithm.options must be 1 for algorithm.name = \"reps\"")
+    ignored = {"init_mean": None, "policy_features": None, "value_features": [],
+               "gating": "learned", "reuse": 1}
+    set_ = [f"algorithm.{k}" for k, default in ignored.items() if getattr(a, k) != default]
+    if set_:
+        problems.append(f"{', '.join(set_)}: not read on a tabular world (tabular activation and "
+                        "terminations, state-independent multinomial sub-policies); remove "
+                        f"{'it' if len(set_) == 1 else 'them'}")
     if problems:
         raise ConfigError("\n".join(f"{source}: {p}" for p in problems))

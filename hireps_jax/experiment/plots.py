@@ -26,7 +26,7 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from hireps_jax.experiment import store  # noqa: E402
 
-# metric -> y label; the first three are the default panels
+# metric -> y label; DEFAULT_METRICS are the default panels (those a run has)
 METRICS = {
     "reward_eval": "return of the mean policy",
     "reward": "mean return of the samples",
@@ -34,8 +34,9 @@ METRICS = {
     "reward_eval_end": "return of the mean policy, last fifth of the evaluation",
     "final_reward": "final (zone) reward of the samples",
     "clipped": "fraction of clipped actions",
+    "steps": "steps to the goal (tabular worlds)",
 }
-DEFAULT_METRICS = ("reward_eval", "reward", "active_options")
+DEFAULT_METRICS = ("reward_eval", "reward", "active_options", "steps")
 # metrics with a bounded range (counts, fractions): their band is clipped, see `band`
 BOUNDED = {"active_options", "clipped", "clipped_fraction", "physics_ok", "converged"}
 

@@ -1,6 +1,6 @@
 """Runners for step tasks: K-stage sequencing (Table 2.2), infinite-horizon
-rollouts with random resets (Table 2.3) and the same rollouts with options
-(§3.3.2). Same contract as `runner.Experiment` (init / iteration / chunk over an
+rollouts with random resets (Table 2.3), the same rollouts with options
+(§3.3.2) and options on a tabular world (§3.5.2). Same contract as `runner.Experiment` (init / iteration / chunk over an
 explicit carry), so `runner.run`, sweeps,
 checkpoints and the compiled-run cache apply unchanged.
 
@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from hireps_jax.experiment.runner import Carry, first_nonfinite, init_carry, scan_iterations
 from hireps_jax.infinite import InfiniteHiREPS, Transitions
+from hireps_jax.options import tabular_rl
 from hireps_jax.options.learner import OptionREPS, OptionTransitions
 from hireps_jax.sequencing import Episodes, SequencingHiREPS
 from hireps_jax.step_task import StepTask
@@ -278,4 +279,54 @@ class OptionsExperiment:
             "clipped": clipped,
             "physics_ok": ok & ok_eval,
             **info,
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class TabularOptionsExperiment:
+    """Options on a tabular world (§3.5.2, Table 3.1): each iteration samples
+    `samples_per_iteration` episodes with the option policy, estimates Q (LSPI or
+    Q-learning), weighs every step by exp((Q - V)/η), fits by weighted EM and mixes with
+    rate α (`tabular_rl.iteration`). Evaluation: `eval_contexts` episodes of the updated
+    (stochastic) option policy, the policy the thesis' curves sample. Metrics per
+    iteration: `steps` and `reward` (steps to the goal, T if not reached, and return of
+    the learning episodes), `steps_eval` and `reward_eval` (the evaluation episodes),
+    `reached`, `switches` (share of steps whose option changed), `weight_mean`."""
+
+    task: tabular_rl.TabularWorld
+    learner: tabular_rl.TabularOptionRL
+    samples_per_iteration: int  # episodes M
+    eval_contexts: int = 10
+
+    def __post_init__(self):
+        if self.learner.config.episodes != self.samples_per_iteration:
+            raise ValueError(
+                f"TabularOptionsExperiment: samples_per_iteration (episodes) = {self.samples_per_iteration} "
+                f"but the learner was built for episodes = {self.learner.config.episodes}"
+            )
+        if self.learner.n_states != self.task.n_states:
+            raise ValueError(f"TabularOptionsExperiment: the learner has {self.learner.n_states} states, "
+                             f"the world {self.task.n_states}")
+
+    def init(self, seed, hp) -> Carry:
+        return init_carry(self.task, self.learner, seed, hp)
+
+    def chunk(self, carry: Carry, hp, start, end, length: int):
+        return scan_iterations(self, carry, hp, start, end, length)
+
+    def iteration(self, carry: Carry, hp, t):
+        k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
+        cfg, world = self.learner.config, self.task
+        state, info = tabular_rl.iteration(k_run, world, cfg, tabular_rl.Hyper(**hp), carry.learner)
+        model = tabular_rl.model_for(world.n_states, cfg.n_options)
+        ev = tabular_rl.sample_episodes(k_eval, world, model, state.params, self.eval_contexts)
+        return carry._replace(learner=state), {
+            "reward": jnp.mean(info.returns),
+            "reward_eval": jnp.mean(ev.returns),
+            "steps": jnp.mean(info.steps.astype(jnp.float32)),
+            "steps_eval": jnp.mean(ev.steps.astype(jnp.float32)),
+            "reached": jnp.mean(info.reached),
+            "switches": info.switches,
+            "weight_mean": info.weight_mean,
+            "bad_reward": first_nonfinite(info.returns),
         }

@@ -90,7 +90,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -186,6 +186,50 @@ class IterationStats(NamedTuple):
     reached: jax.Array  # [M] bool
     weight_mean: jax.Array  # () mean RL weight over valid steps
     switches: jax.Array  # () share of valid steps t >= 1 where the option changed
+
+
+@runtime_checkable
+class TabularWorld(Protocol):
+    """What the learner needs of a world (`hireps_envs.gridworld.GridWorld` is one):
+    states 0..n_states-1, a start and an absorbing goal, episodes of `horizon` steps,
+    and pure `reset() -> state` / `step(key, state, action) -> (state, reward)` on a
+    state with fields `pos`, `t`, `done`. The engine runs such a task with
+    setting = "options" (`TabularOptionRL`, `step_runner.TabularOptionsExperiment`)."""
+
+    horizon: int
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def start(self) -> int: ...
+
+    @property
+    def goal(self) -> int: ...
+
+    def reset(self, key=None): ...
+
+    def step(self, key, state, action): ...
+
+
+@dataclasses.dataclass(frozen=True)
+class TabularOptionRL:
+    """Table 3.1 on a tabular world in the engine's learner form: `init(key, hp)` and
+    `hyperparameters()` (the fields of `Hyper`, traced) as the other learners; one
+    learning iteration is `iteration` with `config`."""
+
+    n_states: int
+    config: Config = Config()
+
+    @property
+    def n_options(self) -> int:
+        return self.config.n_options
+
+    def hyperparameters(self) -> dict[str, float]:
+        return Hyper()._asdict()
+
+    def init(self, key, hp) -> LearnerState:
+        return init(key, self.n_states, self.config, Hyper(**hp))
 
 
 # --- the model ------------------------------------------------------------------------
@@ -483,7 +527,7 @@ def train_batch(keys, world, config: Config = Config(), hyper: Hyper = Hyper(), 
 
 __all__ = [
     "Batch", "Config", "ESTIMATORS", "Hyper", "IterationStats", "LearnerState", "MSTEPS",
-    "NO_TERMINATION_LOGIT", "Stats", "accumulate", "em_fit", "flat_policy", "greedy", "init",
+    "NO_TERMINATION_LOGIT", "Stats", "TabularOptionRL", "TabularWorld", "accumulate", "em_fit", "flat_policy", "greedy", "init",
     "iteration", "lspi", "lstdq", "lstdq_dense", "mix", "model_for", "q_learning", "q_never",
     "rl_weights", "sample_episodes", "tables", "tabular_mstep", "train", "train_batch",
 ]
