@@ -1,6 +1,8 @@
 """Reinforcement learning with options (§3.3.2): REPS weights into weighted EM, the
 options runner that carries the active option, and the `setting = "options"` config."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -53,6 +55,27 @@ def test_rollouts_carry_the_option_until_it_terminates():
     assert np.asarray(stay.terminations)[:, 0].all()  # b_1 = 1
     redraw, _, _ = exp.rollout(jax.random.key(2), carry._replace(learner=carry.learner._replace(params=always)), 6, False, False)
     assert np.asarray(redraw.terminations).all() and len(np.unique(np.asarray(redraw.options))) == 3
+
+
+def test_fit_executed_hands_em_the_clipped_torques():
+    """With init_std = 30 N m about a third of the samples pass the ±30 N m motor limit:
+    the transitions keep them as sampled, or clipped with `fit_executed`, on the same
+    random stream (same states, same executed torques)."""
+    task, lrn = learner()
+    sampled = OptionsExperiment(task, lrn, 6, eval_contexts=2)
+    executed = OptionsExperiment(task, dataclasses.replace(lrn, fit_executed=True), 6, eval_contexts=2)
+    carry = sampled.init(0, HP)
+    a, _, _ = sampled.rollout(jax.random.key(3), carry, 6, False, True)
+    b, _, _ = executed.rollout(jax.random.key(3), carry, 6, False, True)
+    raw, clip = np.asarray(a.actions), np.asarray(b.actions)
+    lo, hi = task.action_low[0], task.action_high[0]
+    assert (np.abs(raw) > hi).mean() > 0.1 and lo <= clip.min() and clip.max() <= hi
+    np.testing.assert_array_equal(clip, np.clip(raw, lo, hi))
+    np.testing.assert_array_equal(np.asarray(a.states), np.asarray(b.states))
+    cfg = config.load("configs/options_pendulum.toml", {"algorithm.fit_executed": True})
+    assert build.experiment(config.variants(cfg)["2 options"]).learner.fit_executed
+    with pytest.raises(config.ConfigError, match="algorithm.fit_executed is read only by"):
+        config.load("configs/pendulum_inf.toml", {"algorithm.fit_executed": True})
 
 
 def test_greedy_decision_is_the_most_probable_one():

@@ -70,6 +70,7 @@ def _options(cfg: ExperimentConfig, task) -> OptionREPS:
         max_steps=a.max_steps,
         reset_probability=a.reset_probability,
         em_iterations=a.em_iterations or 5,
+        fit_executed=bool(a.fit_executed),
         value_l2=a.value_l2 if a.value_l2 is not None else _STEP_L2,
         solver=a.solver,
         solver_maxiter=a.solver_maxiter,

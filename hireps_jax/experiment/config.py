@@ -95,6 +95,9 @@ class AlgorithmConfig(_AddedWhenSet):
     em_iterations: int | None = Field(
         None, ge=1, description="options: Baum-Welch steps per policy update; default 5 (3 on a tabular world)"
     )
+    fit_executed: bool | None = Field(
+        None, description="options: EM fits the executed (clipped) actions, not the sampled ones; default false"
+    )
     estimator: Literal["lspi", "q-learning"] | None = Field(
         None, description="options on a tabular world: Q for the RL weights by LSPI (default) or Q-learning"
     )
@@ -102,7 +105,7 @@ class AlgorithmConfig(_AddedWhenSet):
         None, description="options on a tabular world: false fixes β ≡ 1 (Fig 3.6b); default true"
     )
 
-    ADDED = ("em_iterations", "estimator", "learn_terminations")
+    ADDED = ("em_iterations", "fit_executed", "estimator", "learn_terminations")
 
 
 class Hyperparameters(_AddedWhenSet):
@@ -290,8 +293,9 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
             f"task {cfg.task.name!r} is a step task; set setting = \"sequencing\", \"infinite\" "
             "or \"options\""
         )
-    if a.em_iterations is not None and cfg.setting != "options":
-        problems.append("algorithm.em_iterations is read only by setting = \"options\"; remove it")
+    for key in ("em_iterations", "fit_executed"):
+        if getattr(a, key) is not None and cfg.setting != "options":
+            problems.append(f"algorithm.{key} is read only by setting = \"options\"; remove it")
     if cfg.setting != "episodic" and not step_based:
         problems.append(f"task {cfg.task.name!r} is episodic; setting must be \"episodic\"")
     if cfg.setting != "episodic" and a.name not in ("hireps", "reps"):
@@ -340,7 +344,7 @@ def _check_tabular(cfg: ExperimentConfig, source: str) -> None:
     if a.name == "reps" and a.options != 1:
         problems.append("algorithm.options must be 1 for algorithm.name = \"reps\"")
     ignored = {"init_mean": None, "policy_features": None, "value_features": [],
-               "gating": "learned", "reuse": 1}
+               "gating": "learned", "reuse": 1, "fit_executed": None}
     set_ = [f"algorithm.{k}" for k, default in ignored.items() if getattr(a, k) != default]
     if set_:
         problems.append(f"{', '.join(set_)}: not read on a tabular world (tabular activation and "

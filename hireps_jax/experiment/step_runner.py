@@ -218,7 +218,8 @@ class OptionsExperiment:
     """Reinforcement learning with options (§3.3.2): M rollouts per iteration with the
     option policy, which carries the active option from decision to decision (b_1 = 1,
     then terminations β_{o_{t-1}}(s_t)); each ends at a reset (probability ρ per
-    decision) or after `max_steps`. Evaluation: `eval_contexts` rollouts of the greedy
+    decision) or after `max_steps`; the transitions hold the sampled actions, or the
+    executed ones with `learner.fit_executed`. Evaluation: `eval_contexts` rollouts of the greedy
     hierarchical policy (`OptionModel.decide(greedy=True)`) for `max_steps` decisions
     without resets; rewards as in `InfiniteExperiment`."""
 
@@ -256,6 +257,7 @@ class OptionsExperiment:
             env, r, clipped, ok = _batched_step(task, k_step, ts, env, a)
             s_next = _observe(task, ts, env)
             reset = jax.random.uniform(k_coin, (n,)) < learner.reset_probability if resets else jnp.zeros((n,), bool)
+            a = jax.vmap(task.clip)(a) if learner.fit_executed else a  # what EM fits
             return (env, alive & ~reset, o), (s, a, o, b, r, s_next, alive, clipped, ok)
 
         steps = learner.max_steps

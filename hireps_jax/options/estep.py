@@ -1,4 +1,4 @@
-"""E-step of the option HMM (§3.2.2, eqs. 3.6-3.12) in log space.
+"""E-step of the option HMM (§3.2.2, eqs. 3.6-3.12), log-space in and out.
 
 Latent per step t (0-based here, 1-based in the thesis): the active option o_t and the
 termination event b_t that preceded it. Conventions:
@@ -20,9 +20,14 @@ Inputs of one sequence, all [T, O] except the mask:
 
 The transition from (o_{t-1}, b_{t-1}) depends on o_{t-1} only, so the backward message
 β_t(o_t, b_t) of eq. 3.11 depends on o_t only and both recursions (3.10, 3.12) cost
-O(O) per step: no (2O × 2O) matrix is built. Both are normalised per step (the forward
-normaliser c_t = log p(a_t | a_{0:t-1}, s_{0:t}) sums to the log-likelihood), so
-log-likelihood terms of -1e3 or probabilities below 1e-300 lose nothing.
+O(O) per step: no (2O × 2O) matrix is built. Inputs and outputs are logs; the
+recursions run on messages normalised at every step, with each step's emissions
+shifted by their maximum over the options and the normaliser kept as a log (the scaled
+forward-backward: c_t = log p(a_t | a_{0:t-1}, s_{0:t}) sums to the log-likelihood), so
+log-likelihood terms of -1e3 or probabilities below 1e-300 lose nothing and the loops
+hold no log or exp. Only a factor smaller than
+the dtype's range relative to the largest one of its step (1e-308 in float64, 1e-38 in
+float32) counts as zero.
 
 Outputs (`Posterior`), zero at padded steps:
   gamma[t, o, b]   = p(o_t = o, b_t = b | τ) (eq. 3.7; b index 1 = terminated),
@@ -49,6 +54,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
+
+UNROLL = 4  # time steps per loop trip of the scans (less loop overhead on a CPU)
 
 
 class Posterior(NamedTuple):
@@ -100,11 +107,28 @@ def _prepare(log_term, log_act, log_lik, mask, log_noterm):
     return log_term, log_noterm, log_act, log_lik, mask
 
 
+def _scaled_inputs(log_term, log_noterm, log_act, log_lik, valid):
+    """Per-step factors in probability space, the emissions shifted by their maximum
+    ℓ_t = max_o log π(a_t|s_t, o) (0 where no option explains a_t), so each lies in [0, 1]
+    and log-likelihoods of -1e3 cost nothing: (β, 1 - β, π(o|s) L, (1 - β) L, ℓ) with
+    L = exp(log_lik - ℓ_t)."""
+    shift = jnp.max(log_lik, axis=-1)
+    shift = jnp.where(jnp.isfinite(shift) & valid, shift, 0.0)
+    lik = jnp.exp(log_lik - shift[:, None])
+    return jnp.exp(log_term), jnp.exp(log_noterm), jnp.exp(log_act) * lik, jnp.exp(log_noterm) * lik, shift
+
+
 def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Posterior:
     """Structured forward-backward of one sequence, O(T·O) (eqs. 3.8-3.12).
 
-    Args are [T, O] arrays and a [T] bool mask as in the module docstring; vmap over
-    sequences (and seeds) for batches.
+    Args are [T, O] log arrays and a [T] bool mask as in the module docstring; vmap over
+    sequences (and seeds) for batches. The recursions run on per-step normalised
+    probabilities (the scaled forward-backward): the messages sum to one at every step,
+    the emissions are shifted by their per-step maximum (`_scaled_inputs`), and each
+    step's normaliser is kept as a log, c_t = log z_t + ℓ_t, so nothing over- or
+    underflows that the log-space recursion would keep (a factor below the dtype's
+    smallest number relative to the step's largest one counts as zero: 1e-308 in
+    float64, 1e-38 in float32), without a log or exp inside the loop.
     """
     log_term, log_noterm, log_act, log_lik, mask = _prepare(
         log_term, log_act, log_lik, mask, log_noterm
@@ -112,50 +136,49 @@ def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Poste
     T, O = log_lik.shape
     dtype = log_lik.dtype
     is_first = jnp.arange(T) == 0
+    term, _, new, stay, shift = _scaled_inputs(log_term, log_noterm, log_act, log_lik, mask)
 
-    new = log_act + log_lik  # log π(o|s_t) π(a_t|s_t,o): b_t = 1, option o drawn anew
-    stay = log_noterm + log_lik  # log (1 - β_o(s_t)) π(a_t|s_t,o): b_t = 0, option o goes on
-
-    # forward (3.10): carry the normalised marginal log α̂_{t-1}(o) = log Σ_b α̂_{t-1}(o, b)
+    # forward (3.10): carry the normalised marginal α̂_{t-1}(o) = Σ_b α̂_{t-1}(o, b); the
+    # loop keeps only it and z_t, α̂_t(o, b) is rebuilt from them after the loop
     def fwd(prev_m, x):
-        lt, new_t, stay_t, valid, first = x
-        into = jnp.where(first, 0.0, logsumexp(prev_m + lt))  # log Σ_p α̂(p) β_p(s_t)
-        j0 = prev_m + stay_t  # log p(o_t, b_t = 0, a_t | a_{<t}): the option goes on
-        j1 = into + new_t  # b_t = 1: a new option from π(o|s_t)
-        u = jnp.logaddexp(j0, j1)  # log p(o_t, a_t | a_{<t})
-        c = logsumexp(u)
-        alpha = _safe_sub(jnp.stack([j0, j1], axis=-1), c)  # [O, 2] log α̂_t(o, b)
-        m = jnp.where(valid, _safe_sub(u, c), prev_m)
-        return m, (alpha, jnp.where(valid, c, 0.0), m)
+        bt, new_t, stay_t, valid, first = x
+        into = jnp.where(first, 1.0, jnp.dot(prev_m, bt))  # Σ_p α̂(p) β_p(s_t)
+        u = prev_m * stay_t + into * new_t  # Σ_b: b_t = 0 (the option goes on) + b_t = 1 (new)
+        z = jnp.sum(u)
+        m = jnp.where(valid, u / jnp.where(z > 0, z, 1.0), prev_m)  # z = 0: impossible step
+        return m, (jnp.where(valid, z, 1.0), m)
 
-    init = jnp.full((O,), -jnp.log(jnp.asarray(O, dtype)))  # unused at t = 0
-    xs = (log_term, new, stay, mask, is_first)
-    _, (log_alpha, c, log_m) = jax.lax.scan(fwd, init, xs)
+    init = jnp.full((O,), 1.0 / O, dtype)  # unused at t = 0
+    _, (z, marg) = jax.lax.scan(fwd, init, (term, new, stay, mask, is_first), unroll=UNROLL)
+    prev = jnp.concatenate([init[None], marg[:-1]], axis=0)  # α̂_{t-1}
+    into = jnp.where(is_first[:, None], 1.0, jnp.sum(prev * term, axis=-1, keepdims=True))
+    scale = jnp.where(z > 0, z, 1.0)[:, None]
+    alpha = jnp.stack([prev * stay, into * new], axis=-1) / scale[..., None]  # [T, O, 2]
 
-    # backward (3.12): β̂_{t-1}(p) from step t, β̂ = 0 (log 1) at and after the last valid step
+    # backward (3.12): β̂_{t-1}(p) from step t, β̂ = 1 at and after the last valid step
     def bwd(beta_next, x):
-        lt, new_t, stay_t, valid, ct = x
-        into = logsumexp(new_t + beta_next)  # log Σ_o π(o|s_t) π(a_t|s_t,o) β̂_t(o)
-        beta = _safe_sub(jnp.logaddexp(lt + into, stay_t + beta_next), ct)
-        return jnp.where(valid, beta, jnp.zeros_like(beta)), beta_next  # emits β̂_t
+        bt, new_t, stay_t, valid, zt = x
+        into = jnp.dot(new_t, beta_next)  # Σ_o π(o|s_t) π(a_t|s_t,o) β̂_t(o)
+        beta = (bt * into + stay_t * beta_next) / jnp.where(zt > 0, zt, 1.0)
+        return jnp.where(valid, beta, jnp.ones_like(beta)), beta_next  # emits β̂_t
 
-    xs_b = (log_term, new, stay, mask, c)
-    _, log_beta = jax.lax.scan(bwd, jnp.zeros((O,), dtype), xs_b, reverse=True)
+    _, beta = jax.lax.scan(bwd, jnp.ones((O,), dtype), (term, new, stay, mask, z), reverse=True,
+                           unroll=UNROLL)
 
-    log_gamma = log_alpha + log_beta[:, :, None]
+    gamma = alpha * beta[:, :, None]
     # p(o_t = p | b_{t+1} = 1, τ) ∝ α̂_t(p) β_p(s_{t+1}): ξ_t factorises given b_{t+1} = 1
-    nxt_term = jnp.concatenate([log_term[1:], jnp.zeros((1, O), dtype)], axis=0)
-    split = log_m + nxt_term
-    split = _safe_sub(split, logsumexp(split, axis=-1, keepdims=True))
-    log_ll = jnp.sum(c)
-    return _finish(log_gamma, split, log_ll, c, mask, split_given_term=True)
+    nxt_term = jnp.concatenate([term[1:], jnp.ones((1, O), dtype)], axis=0)
+    split = marg * nxt_term
+    total = jnp.sum(split, axis=-1, keepdims=True)
+    split = split / jnp.where(total > 0, total, 1.0)
+    c = jnp.where(mask, jnp.log(z) + shift, 0.0)
+    return _finish(gamma, split, jnp.sum(c), c, mask, split_given_term=True)
 
 
-def _finish(log_gamma, log_tj, log_ll, c, mask, split_given_term=False) -> Posterior:
-    """Posteriors, eq. 3.14/3.15 weights and targets from log γ and log term_joint."""
-    dtype = log_gamma.dtype
-    gamma = jnp.exp(log_gamma)  # α̂·β̂ = γ ≤ 1 up to rounding: renormalised as probabilities
-    total = jnp.sum(gamma, axis=(1, 2), keepdims=True)
+def _finish(gamma, tj, log_ll, c, mask, split_given_term=False) -> Posterior:
+    """Posteriors, eq. 3.14/3.15 weights and targets from γ and the term_joint factor."""
+    dtype = gamma.dtype
+    total = jnp.sum(gamma, axis=(1, 2), keepdims=True)  # α̂·β̂ = γ up to rounding
     gamma = gamma / jnp.where(total > 0, total, 1.0)
     possible = jnp.isfinite(log_ll)
     valid = mask & possible
@@ -164,11 +187,11 @@ def _finish(log_gamma, log_tj, log_ll, c, mask, split_given_term=False) -> Poste
     w_O = jnp.sum(gamma[:, :, 1], axis=-1)
     t_O = jnp.where(w_O[:, None] > 0, gamma[:, :, 1] / jnp.where(w_O > 0, w_O, 1.0)[:, None], 0.0)
     has_next = valid & jnp.concatenate([mask[1:], jnp.zeros((1,), bool)])
-    if split_given_term:  # log_tj holds log p(o_t | b_{t+1} = 1, τ): times p(b_{t+1} = 1 | τ)
+    if split_given_term:  # tj holds p(o_t | b_{t+1} = 1, τ): times p(b_{t+1} = 1 | τ)
         w_next = jnp.concatenate([w_O[1:], jnp.zeros((1,), dtype)])
-        term_joint = jnp.exp(log_tj) * w_next[:, None]
+        term_joint = tj * w_next[:, None]
     else:
-        term_joint = jnp.exp(log_tj)
+        term_joint = tj
     term_joint = jnp.where(has_next[:, None], term_joint, 0.0)
     w_B = jnp.where(has_next[:, None], occupancy, 0.0)
     t_B = jnp.where(w_B > 0, term_joint / jnp.where(w_B > 0, w_B, 1.0), 0.0)
@@ -243,4 +266,4 @@ def dense_forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) ->
     )
     xi = xi.reshape(T, 2, O, 2, O)
     log_tj = logsumexp(xi[:, :, :, 1, :], axis=(1, 3))
-    return _finish(log_gamma, log_tj, jnp.sum(c), c, mask)
+    return _finish(jnp.exp(log_gamma), jnp.exp(log_tj), jnp.sum(c), c, mask)

@@ -55,6 +55,9 @@ class OptionREPS:
     reset_probability: ρ of the reset kernel (eq. 2.22), also the per-step chance
       that a rollout ends.
     em_iterations: Baum-Welch steps per policy update.
+    fit_executed: EM fits the sub-policies to the executed actions (clipped to the task's
+      box by the runner) instead of the sampled ones. Sampled (default, as every engine
+      setting): a mean may drift past the box, where all its clipped samples act alike.
     Traced hyperparameters: epsilon (KL bound), init_std (initial action std),
     init_mean_std (std of the initial option means).
     """
@@ -65,6 +68,7 @@ class OptionREPS:
     max_steps: int
     reset_probability: float = 0.02
     em_iterations: int = 5
+    fit_executed: bool = False
     prior: Prior = Prior()
     value_l2: float = 1e-3
     solver: str = "newton"
