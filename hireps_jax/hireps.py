@@ -191,6 +191,14 @@ class HiREPS:
         """Steps 2-5 on the buffered samples: responsibilities, dual (A.15, or A.29
         with successor features `phi_next`), weighted ML fits, pruning.
         Returns (new policy, dual solution)."""
+        weights, sol = self.weights(old, buffer, hp, phi_next)
+        new = self.fit(old, buffer, weights)
+        return self.prune(new, buffer), sol
+
+    def weights(self, old: PolicyParams, buffer: Buffer, hp, phi_next=None):
+        """Steps 2-3: the sample weights p(i, o) of eq. 2.16 (N, O), summing to one over
+        the valid (i, o), and the dual solution: what the M-step fits, and what Expected
+        Policy Divergence compares (`hireps_jax.arl.epd`, eq. 4.6)."""
         dv = self.value_features.size(self.context_dim)
         if self.samples_per_iteration <= dv + 1:
             # Σ_i w_i = 1 and Σ_i w_i φ_i = φ̂ (A.7, eq. 2.12-2.13) are dv + 1 equations:
@@ -219,9 +227,7 @@ class HiREPS:
             problem, self.solver, self.solver_maxiter, self.solver_tol, self.entropy != "off",
             self.value_l2,
         )
-        weights = jnp.where(valid, jnp.exp(sol.log_weights), 0.0)
-        new = self.fit(old, buffer, weights)
-        return self.prune(new, buffer), sol
+        return jnp.where(valid, jnp.exp(sol.log_weights), 0.0), sol
 
     def _responsibilities(self, policy: PolicyParams, buffer: Buffer):
         if self.n_options == 1:  # a single option is responsible for every sample

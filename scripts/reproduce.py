@@ -84,6 +84,9 @@ EXPERIMENTS = {
     "viapoint_solver": Exp("viapoint_seq.toml", {"algorithm.solver": ["optax"]}),
     "options_pendulum_sensitivity": Exp("options_pendulum.toml", {
         "iterations": [150], "hyperparameters.epsilon": [0.5, 1.0], "algorithm.options": [2, 4]}, False),
+    "options_pendulum_executed": Exp("options_pendulum.toml", {
+        "algorithm.fit_executed": [True], "algorithm.options": [2, 4]}, False),
+    "options_pendulum_hireps": Exp("options_pendulum_hireps.toml"),
     "tetherball_sensitivity": Exp("tetherball_planar_nocontext.toml", {
         "hyperparameters.kappa": [0.3, 0.5, 0.7, 0.9, INF], "algorithm.prune_threshold": [0.0, 1e-4]},
         False),
@@ -177,6 +180,10 @@ def by_label(name):
 def planned_iterations(name):
     """The iterations a run is meant to have: its config's, or those its sweep sets."""
     return max(EXPERIMENTS[name].grid.get("iterations", [load_config(name).iterations]))
+
+
+def n_seeds(name):
+    return next(iter(by_label(name).values()))["metrics"]["reward"].shape[0]
 
 
 def iterations_of(name):
@@ -723,11 +730,25 @@ def diagnose_options_pendulum():
             "of them.")
     lines.append(
         "- Most seeds end with an end reward near -505: the pendulum is pushed to one side and "
-        "never swung over. The sub-policies' means drift beyond the torque limit (the learner "
-        "fits the sampled, not the executed torque, as in every setting), so most samples "
-        "are clipped to the same ±30 N m and the REPS weights cannot tell them apart: the "
-        "search loses its signal in the saturated region. The sensitivity sweep below tries "
-        "3× the iterations and a looser KL bound.")
+        "never swung over, while most sampled torques lie beyond the motor limit (the learner "
+        "fits the sampled, not the executed torque, as in every setting). Two runs test what "
+        "that suggests (tables below):")
+    for name, what in (("options_pendulum_executed", "EM fitting the executed (clipped) torques"),
+                       ("options_pendulum_hireps", "the chapter-2 infinite-horizon HiREPS, same "
+                        "task, budget, dual and features")):
+        if not complete(name):
+            lines.append(f"  - {what}: not run (`scripts/reproduce.py --only {name}`)")
+            continue
+        found = "; ".join(f"{lab}: upright {share(upright(q))}, clipped at the end "
+                          f"{mean_diff(q['metrics']['clipped'][:, -1])}" for lab, q in by_label(name).items())
+        lines.append(f"  - {what} ({n_seeds(name)} seeds): {found}.")
+    lines.append(
+        "- Fitting the executed torques keeps the sub-policies inside the limit but no seed "
+        "swings up, so the saturation does not explain the row; the per-decision gating of "
+        "chapter 2 swings up some seeds on the same task and budget, so the task and the REPS "
+        "weights are not what fails: what the EM-learned options lose (their persistence "
+        "through the terminations, no entropy bound on the option posteriors) is where the "
+        "mechanism lies, not yet isolated.")
     return lines
 
 
@@ -842,7 +863,8 @@ def viapoint_measures(point):
 def options_pendulum_measures(point):
     end = final(point, "reward_eval_end")
     return [f"upright {share(end > UPRIGHT)}", f"end reward {mean_diff(end)}",
-            f"per seed {per_seed_quantiles(end)}"]
+            f"per seed {per_seed_quantiles(end)}",
+            f"torques clipped at the end {mean_diff(point['metrics']['clipped'][:, -1])}"]
 
 
 SENSITIVITY = {
@@ -855,6 +877,11 @@ SENSITIVITY = {
                                "pruning", tetherball_measures),
     "options_pendulum_sensitivity": ("options on the underpowered pendulum: 3× the iterations, "
                                      "KL bound ε, 2 vs 4 options", options_pendulum_measures),
+    "options_pendulum_executed": ("options on the underpowered pendulum, EM fitting the executed "
+                                  "(clipped) torques (algorithm.fit_executed)", options_pendulum_measures),
+    "options_pendulum_hireps": ("the same pendulum, budget, dual and features with the chapter-2 "
+                                "infinite-horizon HiREPS instead of EM-learned options",
+                                options_pendulum_measures),
 }
 
 

@@ -1,0 +1,218 @@
+"""Gaussian-process reward model of active reward learning (§4.2.1).
+
+Ratings are modelled as R̃(o) = R(o) + η, η ~ N(0, β), with R ~ GP(m, k) and the
+squared-exponential kernel k(o, o') = θ0² exp(-½ Σ_d (o_d - o'_d)² / θ1_d²): one
+length scale for all outcome dimensions (isotropic, the thesis) or one per dimension
+(ARD). The mean m is a constant: fitted with the hyperparameters by the marginal
+likelihood ("constant", the default), the mean of the ratings ("centred") or 0 (the
+thesis' "zero mean prior"; on raw ratings of the scale of §4.6, around 1000, a
+zero-mean GP explains the offset by noise and overestimates β several-fold, see the
+tests).
+
+Predictive distribution of a rating at o+ (the thesis' equations):
+    μ(o+) = m + kᵀ K⁻¹ (R - m),      K = k(D, D) + β I,
+    σ²(o+) = k(o+, o+) - kᵀ K⁻¹ k + β,
+so β is inside σ² (`predict(..., noise=True)`, the default everywhere in `arl`): σ is
+the uncertainty of the next rating, σ ≥ √β, and σ/√β > λ (§4.3.1) and the EPD noise
+correction σ - √β (§4.4.1) read it that way. `noise=False` gives the latent R.
+
+Data are fixed-size and padded (`GPData`: outcomes [n, d], ratings [n], mask [n]): a
+padded row is decoupled (zero covariance, unit diagonal, zero residual), so it changes
+no prediction and adds nothing to the log marginal likelihood, and the fit and the
+predictions vmap over seeds whose rated sets have different sizes.
+
+Hyperparameters live in log space (`GPParams`) and are fitted by optax L-BFGS on the
+negative log marginal likelihood, a fixed number of steps from `restarts` random starts
+vmapped at once (default 20 for ARD, 5 isotropic), the best finite one kept (`fit`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+MEANS = ("constant", "centred", "zero")
+JITTER = 1e-6  # added to the diagonal, relative to θ0²
+# log-space box of the fit (after standardising the data): keeps L-BFGS away from
+# the degenerate optima (β → 0 interpolation, length scales → 0 or ∞)
+LOG_LENGTH = (math.log(1e-2), math.log(1e2))
+LOG_SIGNAL = (math.log(1e-2), math.log(1e2))
+LOG_NOISE = (math.log(1e-6), math.log(1e1))
+
+
+class GPData(NamedTuple):
+    """Rated outcomes, padded to a fixed size; `mask` marks the rated rows."""
+
+    x: jax.Array  # [n, d]
+    y: jax.Array  # [n]
+    mask: jax.Array  # [n] bool
+
+
+class GPParams(NamedTuple):
+    """θ = {θ0, θ1, β} in log space, and the constant mean m."""
+
+    log_signal: jax.Array  # () log θ0
+    log_lengths: jax.Array  # [1] isotropic or [d] ARD: log θ1
+    log_noise: jax.Array  # () log β (a variance)
+    mean: jax.Array  # () m
+
+    @property
+    def noise(self):
+        return jnp.exp(self.log_noise)
+
+
+class GPPosterior(NamedTuple):
+    """The GP conditioned on `data`: the Cholesky factor of K and K⁻¹(R - m)."""
+
+    params: GPParams
+    data: GPData
+    chol: jax.Array  # [n, n]
+    alpha: jax.Array  # [n]
+
+
+def empty(n: int, d: int, dtype=jnp.float32) -> GPData:
+    """Room for n ratings of d-dimensional outcomes, none rated yet."""
+    return GPData(jnp.zeros((n, d), dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), bool))
+
+
+def add(data: GPData, x, y) -> GPData:
+    """`data` with (x, y) in its first free row (unchanged if it is full)."""
+    i = jnp.argmin(data.mask)
+    free = ~data.mask[i]
+    return GPData(
+        data.x.at[i].set(jnp.where(free, x, data.x[i])),
+        data.y.at[i].set(jnp.where(free, y, data.y[i])),
+        data.mask.at[i].set(True),
+    )
+
+
+def kernel(params: GPParams, a, b):
+    """k(a_i, b_j) [n, m] of the squared-exponential kernel (ARD if several lengths)."""
+    ls = jnp.exp(params.log_lengths)
+    d2 = jnp.sum(((a[:, None, :] - b[None, :, :]) / ls) ** 2, axis=-1)
+    return jnp.exp(2.0 * params.log_signal) * jnp.exp(-0.5 * d2)
+
+
+def _gram(params: GPParams, data: GPData):
+    m = data.mask
+    k = kernel(params, data.x, data.x)
+    k = jnp.where(m[:, None] & m[None, :], k, 0.0)
+    diag = jnp.where(m, params.noise + JITTER * jnp.exp(2.0 * params.log_signal), 1.0)
+    return k + jnp.diag(diag)
+
+
+def condition(params: GPParams, data: GPData) -> GPPosterior:
+    chol = jnp.linalg.cholesky(_gram(params, data))
+    resid = jnp.where(data.mask, data.y - params.mean, 0.0)
+    alpha = jax.scipy.linalg.cho_solve((chol, True), resid)
+    return GPPosterior(params, data, chol, alpha)
+
+
+def predict(post: GPPosterior, xs, noise: bool = True):
+    """Predictive mean and variance [m] at outcomes xs [m, d]; `noise`: β inside σ²."""
+    p, data = post.params, post.data
+    ks = jnp.where(data.mask[:, None], kernel(p, data.x, xs), 0.0)  # [n, m]
+    mean = p.mean + ks.T @ post.alpha
+    v = jax.scipy.linalg.solve_triangular(post.chol, ks, lower=True)
+    var = jnp.exp(2.0 * p.log_signal) - jnp.sum(v * v, axis=0)
+    var = jnp.maximum(var, 0.0) + (p.noise if noise else 0.0)
+    return mean, var
+
+
+def posterior_cov(post: GPPosterior, a, b):
+    """Posterior covariance of the latent R between outcomes a [m, d] and b [k, d]."""
+    p, data = post.params, post.data
+    ka = jnp.where(data.mask[:, None], kernel(p, data.x, a), 0.0)
+    kb = jnp.where(data.mask[:, None], kernel(p, data.x, b), 0.0)
+    va = jax.scipy.linalg.solve_triangular(post.chol, ka, lower=True)
+    vb = jax.scipy.linalg.solve_triangular(post.chol, kb, lower=True)
+    return kernel(p, a, b) - va.T @ vb
+
+
+def log_marginal_likelihood(params: GPParams, data: GPData):
+    """log p(R | D, θ) over the rated rows (Rasmussen & Williams eq. 2.30)."""
+    post = condition(params, data)
+    resid = jnp.where(data.mask, data.y - params.mean, 0.0)
+    n = jnp.sum(data.mask)
+    logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(post.chol)))  # padded rows add log 1
+    return -0.5 * resid @ post.alpha - 0.5 * logdet - 0.5 * n * jnp.log(2.0 * jnp.pi)
+
+
+def _clip(p: GPParams) -> GPParams:
+    return p._replace(
+        log_signal=jnp.clip(p.log_signal, *LOG_SIGNAL),
+        log_lengths=jnp.clip(p.log_lengths, *LOG_LENGTH),
+        log_noise=jnp.clip(p.log_noise, *LOG_NOISE),
+    )
+
+
+def _scales(data: GPData):
+    """Mean and std of the ratings and std of each outcome dimension (masked)."""
+    n = jnp.maximum(jnp.sum(data.mask), 1)
+    w = data.mask.astype(data.y.dtype)
+    ym = jnp.sum(w * data.y) / n
+    ys = jnp.sqrt(jnp.sum(w * (data.y - ym) ** 2) / n)
+    xm = jnp.sum(w[:, None] * data.x, axis=0) / n
+    xs = jnp.sqrt(jnp.sum(w[:, None] * (data.x - xm) ** 2, axis=0) / n)
+    return ym, jnp.where(ys > 0, ys, 1.0), jnp.where(xs > 0, xs, 1.0)
+
+
+def fit(key, data: GPData, ard: bool = False, mean: str = "constant", restarts: int | None = None,
+        steps: int = 60) -> GPParams:
+    """Hyperparameters maximising the log marginal likelihood (§4.2.1).
+
+    The data are standardised (ratings by their mean and std, each outcome dimension by
+    its std with ARD, all by their geometric mean otherwise) and the search runs in that frame within the `LOG_*` box: `restarts`
+    starts (default 20 with ARD, 5 isotropic) drawn around θ0 = 1, θ1 = 1, β = 0.1, each
+    `steps` L-BFGS steps (optax), vmapped; the best finite optimum is mapped back.
+    `mean`: "constant" (m fitted), "centred" (m = mean rating) or "zero".
+    """
+    if mean not in MEANS:
+        raise ValueError(f"GP mean must be one of {MEANS}, got {mean!r}")
+    restarts = restarts or (20 if ard else 5)
+    ym, ys, xs = _scales(data)
+    if not ard:  # one scale for all dimensions keeps an isotropic kernel isotropic
+        xs = jnp.full_like(xs, jnp.exp(jnp.mean(jnp.log(xs))))
+    centre = ym if mean != "zero" else 0.0
+    z = GPData(data.x / xs, (data.y - centre) / ys, data.mask)
+    d = data.x.shape[1]
+    nl = d if ard else 1
+
+    def unpack(v):
+        p = GPParams(v[0], v[1:1 + nl], v[1 + nl], v[2 + nl] if mean == "constant" else jnp.zeros((), v.dtype))
+        return _clip(p)
+
+    def loss(v):
+        return -log_marginal_likelihood(unpack(v), z)
+
+    opt = optax.lbfgs()
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    def run(v0):
+        def step(carry, _):
+            v, state = carry
+            value, grad = value_and_grad(v, state=state)
+            updates, state = opt.update(grad, state, v, value=value, grad=grad, value_fn=loss)
+            return (optax.apply_updates(v, updates), state), None
+
+        (v, _), _ = jax.lax.scan(step, (v0, opt.init(v0)), None, length=steps)
+        return v, loss(v)
+
+    size = 3 + nl
+    base = jnp.concatenate([jnp.zeros(1 + nl), jnp.array([jnp.log(0.1), 0.0])])[:size]
+    starts = base + jax.random.normal(key, (restarts, size)) * jnp.concatenate(
+        [jnp.full(1 + nl, 0.7), jnp.array([1.0, 0.3])])[:size]
+    starts = starts.at[0].set(base).astype(data.y.dtype)
+    vs, losses = jax.vmap(run)(starts)
+    losses = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
+    p = unpack(vs[jnp.argmin(losses)])
+    return GPParams(
+        log_signal=p.log_signal + jnp.log(ys),
+        log_lengths=p.log_lengths + (jnp.log(xs) if ard else jnp.log(xs[:1])),
+        log_noise=p.log_noise + 2.0 * jnp.log(ys),
+        mean=centre + ys * p.mean,
+    )

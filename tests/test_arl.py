@@ -1,0 +1,228 @@
+"""Active reward learning (chapter 4): the GP reward model against closed forms, the
+acquisition functions and the query loop's rules, and Expected Policy Divergence."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal, norm
+
+from hireps_jax.arl import acquisition as A
+from hireps_jax.arl import epd as E
+from hireps_jax.arl import gp
+
+
+def data(n=12, d=2, pad=4, seed=0, offset=0.0):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-2, 2, (n, d))
+    y = np.sin(x[:, 0]) + 0.5 * x[:, -1] + offset + 0.1 * rng.normal(size=n)
+    xp = np.concatenate([x, rng.normal(size=(pad, d)) * 50])  # padding: anything finite
+    yp = np.concatenate([y, rng.normal(size=pad) * 1e3])
+    return x, y, gp.GPData(jnp.asarray(xp), jnp.asarray(yp), jnp.arange(n + pad) < n)
+
+
+def params(d=2, ard=False):
+    ls = jnp.log(jnp.array([0.7, 1.3][:d] if ard else [0.9]))
+    return gp.GPParams(jnp.log(1.5), ls, jnp.log(0.05), jnp.asarray(0.2))
+
+
+def numpy_k(p, a, b):
+    ls = np.exp(np.asarray(p.log_lengths))
+    d2 = (((a[:, None, :] - b[None, :, :]) / ls) ** 2).sum(-1)
+    return np.exp(2 * float(p.log_signal)) * np.exp(-0.5 * d2)
+
+
+@pytest.mark.parametrize("ard", [False, True])
+def test_posterior_is_the_closed_form_and_ignores_padding(ard):
+    with jax.enable_x64(True):
+        x, y, padded = data()
+        p = params(ard=ard)
+        xs = np.random.default_rng(1).uniform(-3, 3, (7, 2))
+        beta, m = float(p.noise), float(p.mean)
+        K = numpy_k(p, x, x) + (beta + gp.JITTER * np.exp(2 * float(p.log_signal))) * np.eye(len(x))
+        ks = numpy_k(p, x, xs)
+        mean = m + ks.T @ np.linalg.solve(K, y - m)
+        var = np.exp(2 * float(p.log_signal)) - np.sum(ks * np.linalg.solve(K, ks), 0) + beta
+        mu, v = gp.predict(gp.condition(p, padded), jnp.asarray(xs))
+        np.testing.assert_allclose(mu, mean, rtol=1e-10)
+        np.testing.assert_allclose(v, var, rtol=1e-10)  # β inside σ²
+        _, latent = gp.predict(gp.condition(p, padded), jnp.asarray(xs), noise=False)
+        np.testing.assert_allclose(v - latent, beta, rtol=1e-10)
+        lml = multivariate_normal(np.full(len(x), m), K).logpdf(y)
+        np.testing.assert_allclose(gp.log_marginal_likelihood(p, padded), lml, rtol=1e-10)
+        cov = gp.posterior_cov(gp.condition(p, padded), jnp.asarray(xs), jnp.asarray(xs))
+        np.testing.assert_allclose(jnp.diagonal(cov), latent, rtol=1e-8)
+
+
+def test_marginal_likelihood_gradient_matches_finite_differences():
+    with jax.enable_x64(True):
+        _, _, d = data()
+        p = params(ard=True)
+        flat, unravel = jax.flatten_util.ravel_pytree(p)
+        f = lambda v: gp.log_marginal_likelihood(unravel(v), d)  # noqa: E731
+        g = jax.grad(f)(flat)
+        h = 1e-6
+        fd = np.array([(f(flat.at[i].add(h)) - f(flat.at[i].add(-h))) / (2 * h) for i in range(flat.size)])
+        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+
+
+def rated_world(n=40, sd=20.0, seed=0, offset=1000.0):
+    """Ratings of a smooth reward around 1000 with a rater of noise sd 20 (§4.6.1)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 2))
+    truth = offset - 100 * np.sum((x - 0.3) ** 2, axis=1) + 30 * np.sin(3 * x[:, 0])
+    y = truth + sd * rng.normal(size=n)
+    return gp.GPData(jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32), jnp.ones(n, bool))
+
+
+def test_fit_recovers_the_rater_noise_and_a_zero_mean_extrapolates_to_zero():
+    d = rated_world()
+    key = jax.random.PRNGKey(0)
+    fitted = gp.fit(key, d, ard=True)
+    centred = gp.fit(key, d, mean="centred")
+    zero = gp.fit(key, d, mean="zero")
+    sd = lambda p: float(jnp.sqrt(p.noise))  # noqa: E731
+    assert 10.0 < sd(fitted) < 35.0 and 10.0 < sd(centred) < 35.0, (sd(fitted), sd(centred))
+    far = jnp.array([[6.0, -6.0]], jnp.float32)  # far from every rated outcome
+    lo = float(d.y.min()) - 200.0
+    for p in (fitted, centred):
+        assert float(gp.predict(gp.condition(p, d), far)[0][0]) > lo
+        lml = gp.log_marginal_likelihood(p, d)  # the fit is a (local) optimum
+        for bump in (0.2, -0.2):
+            assert lml >= gp.log_marginal_likelihood(p._replace(log_noise=p.log_noise + bump), d) - 1e-2
+    assert float(gp.predict(gp.condition(zero, d), far)[0][0]) < 0.5 * lo  # back to the prior's 0
+
+
+def test_fit_vmaps_over_seeds_with_different_numbers_of_ratings():
+    d = rated_world(n=30)
+    masks = jnp.stack([jnp.arange(30) < 30, jnp.arange(30) < 18])
+    batch = jax.vmap(lambda m, k: gp.fit(k, d._replace(mask=m)))(masks, jax.random.split(jax.random.PRNGKey(1), 2))
+    alone = gp.fit(jax.random.split(jax.random.PRNGKey(1), 2)[1], gp.GPData(d.x[:18], d.y[:18], jnp.ones(18, bool)))
+    np.testing.assert_allclose(batch.log_noise[1], alone.log_noise, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(batch.mean[1], alone.mean, rtol=1e-4)
+
+
+def test_acquisition_functions_are_their_formulas():
+    mu, sigma, best, xi = np.array([0.0, 1.0, 2.5]), np.array([0.5, 1.0, 2.0]), 1.2, 0.01
+    m = (mu - best - xi) / sigma
+    np.testing.assert_allclose(A.probability_of_improvement(mu, sigma, best, xi), norm.cdf(m), rtol=1e-6)
+    np.testing.assert_allclose(A.expected_improvement(mu, sigma, best, xi),
+                               (mu - best - xi) * norm.cdf(m) + sigma * norm.pdf(m), rtol=1e-5)
+    n, dim, delta = 7, 5, 0.1
+    gamma = 2 * np.log(n ** (dim / 2 + 2) * np.pi ** 2 / (3 * delta))
+    np.testing.assert_allclose(A.upper_confidence_bound(mu, sigma, n, dim, 1.0, delta),
+                               mu + np.sqrt(gamma) * sigma, rtol=1e-5)
+
+
+def truth(x):
+    return 1000.0 - 100.0 * jnp.sum((x - 0.3) ** 2, axis=-1)
+
+
+def rater(sd=20.0):
+    return lambda key, x: truth(x) + sd * jax.random.normal(key, (), x.dtype)
+
+
+def setup(n_cands=30, n_rated=5):
+    rng = np.random.default_rng(3)
+    xs = jnp.asarray(rng.uniform(-1, 1, (n_cands, 2)), jnp.float32)
+    xs = xs[jnp.argsort(truth(xs))]  # the rated ones are the worst: the maximisers are unrated
+    d = gp.empty(64, 2)
+    for i in range(n_rated):
+        d = gp.add(d, xs[i], truth(xs[i]))
+    p = gp.GPParams(jnp.log(jnp.float32(100.0)), jnp.log(jnp.array([0.5], jnp.float32)),
+                    jnp.log(jnp.float32(400.0)), jnp.float32(900.0))
+    cands = A.Candidates(xs, jnp.ones(n_cands, bool), jnp.arange(n_cands) < n_rated)
+    return p, d, cands
+
+
+@pytest.mark.parametrize("name", A.FUNCTIONS)
+def test_query_loop_rules(name):
+    p, d, cands = setup()
+    run = jax.jit(lambda acq_lam, key: A.query_loop(
+        key, lambda k, post, c, g: A.select(A.Acquisition(name, lam=1.1), k, post, c, g), p, d, cands,
+        rater(), 10))
+    out = run(1.1, jax.random.PRNGKey(0))
+    n = int(out.queries)
+    assert 1 <= n <= 10
+    assert int(out.data.mask.sum()) == 5 + n and int(out.rated.sum()) == 5 + n
+    # the loop stopped for a rule: the next nominee is rated, or not uncertain enough, or the cap
+    post = gp.condition(p, out.data)
+    i, ok, _ = A.select(A.Acquisition(name, lam=1.1), jax.random.PRNGKey(9), post, cands._replace(rated=out.rated),
+                        out.gains)
+    assert n == 10 or not bool(ok) or name == "hedge"
+    never = A.query_loop(jax.random.PRNGKey(0), lambda k, post, c, g: A.select(
+        A.Acquisition(name, lam=1e3), k, post, c, g), p, d, cands, rater(), 10)
+    assert int(never.queries) == 0  # σ/√β > λ never holds
+
+
+def test_sparse_sampling_stops_at_a_rated_maximiser():
+    p, d, cands = setup(n_cands=6, n_rated=6)  # every candidate rated
+    out = A.query_loop(jax.random.PRNGKey(0), lambda k, post, c, g: A.select(A.Acquisition("ucb", lam=0.0), k, post, c, g),
+                       p, d, cands, rater(), 10)
+    assert int(out.queries) == 0
+    dense = A.query_loop(jax.random.PRNGKey(0), lambda k, post, c, g: A.select(
+        A.Acquisition("ucb", lam=0.0, sparse=False), k, post, c, g), p, d, cands, rater(), 3)
+    assert int(dense.queries) == 3
+
+
+def test_rating_update_of_the_mean_is_conditioning_on_the_new_rating():
+    p, d, cands = setup()
+    post = gp.condition(p, d)
+    samples = cands.x[10:20]
+    ratings = jnp.array([[950.0, 1010.0]] * 3)
+    after = E.means_after_rating(post, samples, cands.x[20:23], ratings)
+    for c in range(3):
+        for k in range(2):
+            d2 = gp.add(d, cands.x[20 + c], ratings[c, k])
+            mu, _ = gp.predict(gp.condition(p, d2), samples, noise=False)
+            np.testing.assert_allclose(after[c, k], mu, rtol=1e-4)
+
+
+def softmax_weights(r):
+    return jax.nn.softmax((r - jnp.max(r)) / 10.0)
+
+
+def test_epd_is_a_divergence_that_vanishes_far_from_the_samples():
+    p, d, cands = setup()
+    post = gp.condition(p, d)
+    samples = cands.x[10:20]
+    far = jnp.concatenate([cands.x[:5], cands.x[:2] + 50.0])  # the last two: no covariance
+    for mode in E.MODES:
+        value, base = E.divergence(E.EPD(mode=mode), jax.random.PRNGKey(0), post, far, samples, softmax_weights)
+        assert np.all(np.asarray(value) >= -1e-6) and np.all(np.isfinite(np.asarray(value)))
+        np.testing.assert_allclose(value[-2:], 0.0, atol=1e-6)
+        assert float(jnp.max(value[:5])) > 1e-4
+        np.testing.assert_allclose(base.sum(), 1.0, rtol=1e-6)
+    # a rating at the mean changes no weight: the sigma points leave μ out for that reason
+    mu, _ = gp.predict(post, far[:1])
+    same = E.means_after_rating(post, samples, far[:1], mu[:, None])
+    np.testing.assert_allclose(same[0, 0], gp.predict(post, samples, noise=False)[0], rtol=1e-6)
+
+
+def test_epd_query_loop_asks_until_the_policy_would_not_change():
+    p, d, cands = setup()
+    samples = cands.x[5:25]
+    cfg = E.EPD(kappa=1e-3, max_queries=15)
+    out = A.query_loop(jax.random.PRNGKey(0), E.select(cfg, samples, softmax_weights), p, d, cands, rater(), 15)
+    n = int(out.queries)
+    assert n >= 1
+    if n < 15:
+        post = gp.condition(p, out.data)
+        value, _ = E.divergence(cfg, jax.random.PRNGKey(1), post, cands.x, samples, softmax_weights)
+        assert float(jnp.max(value)) < cfg.kappa  # sigma points are deterministic: the last check
+
+
+def test_reps_weights_of_an_engine_learner():
+    from hireps_jax.hireps import reps
+
+    learner = reps(action_dim=2, samples_per_iteration=20)
+    hp = {"epsilon": 1.0, "kappa": 0.9, "init_std": 1.0, "init_mean_std": 0.0}
+    state = learner.init(jax.random.PRNGKey(0), hp)
+    acts, aux = learner.ask(jax.random.PRNGKey(1), state, jnp.zeros((20, 0)), hp)
+    state, _ = learner.tell(state, jnp.zeros((20, 0)), acts, aux, -jnp.sum(acts ** 2, axis=1), hp)
+    f = E.reps_weights(learner, state, hp)
+    w = f(-jnp.sum(state.buffer.actions ** 2, axis=1))
+    np.testing.assert_allclose(w.sum(), 1.0, rtol=1e-5)
+    assert E.kl_weights(w, w) == pytest.approx(0.0, abs=1e-6)
+    w2 = f(jnp.sum(state.buffer.actions ** 2, axis=1))  # the opposite preference
+    assert float(E.kl_weights(w2, w)) > 0.1
