@@ -1,4 +1,4 @@
-"""The built-in tasks of chapters 2 and 3, installed as the package ``hireps_envs``.
+"""The built-in tasks of chapters 2-4, installed as the package ``hireps_envs``.
 
 They register into the core registry (`hireps_jax.registry`) through the
 ``hireps_jax.tasks`` entry point declared in pyproject.toml, the same way a
@@ -22,6 +22,7 @@ def register_tasks() -> None:
     from .ball_beam import BallBeam
     from .bandit import BimodalBandit, QuadraticBandit
     from .episodic_view import SequenceAsEpisode
+    from .fivelink import FiveLinkReaching
     from .gridworld import GridWorldTask
     from .hockey import Hockey
     from .pendulum import Pendulum, TorquePendulum
@@ -45,7 +46,8 @@ def register_tasks() -> None:
     register("ball-beam", BallBeam)
     register("hockey", Hockey)
     register("sequence-as-episode", SequenceAsEpisode)
-    register("gridworld", GridWorldTask)  # chapter 3 (§3.5.2), tabular: setting = "options"
+    register("gridworld", GridWorldTask)
+    register("fivelink", FiveLinkReaching)  # chapter 4 (§4.6.1): outcomes for reward learning  # chapter 3 (§3.5.2), tabular: setting = "options"
 
 
 __all__ = ["ASSETS", "register_tasks"]

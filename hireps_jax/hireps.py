@@ -182,10 +182,14 @@ class HiREPS:
         `rewards`), non-finite rewards raise ValueError; traced (jit, vmap, scan, as in
         the runner, which raises TaskError itself) the check is left to the caller."""
         _check_rewards(rewards)
-        buffer, cursor = _insert(state.buffer, state.cursor, contexts, actions, rewards, options)
+        buffer, cursor = self.buffered(state, contexts, actions, options, rewards)
         new, sol = self.update(state.policy, buffer, hp)
         info = _diagnostics(sol, new, options, rewards, self.n_options)
         return HiREPSState(new, buffer, cursor, state.iteration + 1), info
+
+    def buffered(self, state: HiREPSState, contexts, actions, options, rewards):
+        """(buffer, cursor) after the new samples are stored: what `tell` updates on."""
+        return _insert(state.buffer, state.cursor, contexts, actions, rewards, options)
 
     def update(self, old: PolicyParams, buffer: Buffer, hp, phi_next=None):
         """Steps 2-5 on the buffered samples: responsibilities, dual (A.15, or A.29

@@ -226,3 +226,62 @@ def test_reps_weights_of_an_engine_learner():
     assert E.kl_weights(w, w) == pytest.approx(0.0, abs=1e-6)
     w2 = f(jnp.sum(state.buffer.actions ** 2, axis=1))  # the opposite preference
     assert float(E.kl_weights(w2, w)) > 0.1
+
+
+def arl_config(**over):
+    from hireps_jax.experiment import config
+
+    base = {"iterations": 3, "seeds": 2, "samples_per_iteration": 10, "arl.capacity": 40, "arl.max_queries": 4,
+            "arl.fit_window": 10}
+    return config.load("configs/arl_fivelink.toml", {**base, **over})
+
+
+def test_fivelink_reward_and_outcomes():
+    from hireps_jax import registry
+    from hireps_envs.reaching import end_effector
+
+    task = registry.make("fivelink")
+    zero = jnp.zeros(100)
+    np.testing.assert_allclose(task.outcome(None, zero), 0.0, atol=1e-6)
+    assert float(task.reward(jax.random.PRNGKey(0), (), None, zero, 0)) == pytest.approx(500.0, abs=1e-3)
+    a = jax.random.uniform(jax.random.PRNGKey(1), (100,), minval=-1, maxval=1)
+    o = task.outcome(None, a)
+    np.testing.assert_allclose(o, task.joint_trajectory(a)[-1])
+    p = end_effector(o, jnp.ones(5))
+    assert float(task.outcome_reward(o)) == pytest.approx(1000 - 100 * float(jnp.linalg.norm(p - jnp.array([1.0, 3.0]))), rel=1e-5)
+    noisy = registry.make("fivelink", rater_sd=20.0)
+    r = jax.vmap(lambda k: noisy.reward(k, (), None, a, 0))(jax.random.split(jax.random.PRNGKey(2), 400))
+    assert float(jnp.std(r)) == pytest.approx(20.0, rel=0.15)
+
+
+@pytest.mark.parametrize("variant", ["EPD", "PI"])
+def test_arl_setting_runs_and_a_seed_does_not_depend_on_its_batch(variant):
+    from hireps_jax.experiment import build, config
+    from hireps_jax.experiment.runner import run
+
+    cfg = config.variants(arl_config())[variant]
+    exp = build.experiment(cfg)
+    hp = build.hyperparameters(cfg, exp.learner)
+    both, _ = run(exp, np.arange(2), hp, 3)
+    alone, _ = run(exp, np.arange(1, 2), hp, 3)
+    for k in ("reward_eval", "queries", "gp_noise_sd", "model_error"):
+        assert np.isfinite(np.asarray(both[k])).all()
+        np.testing.assert_array_equal(np.asarray(both[k])[:, 1], np.asarray(alone[k])[:, 0])
+    q = np.asarray(both["queries"])[0]
+    assert (np.diff(q, axis=1) >= 0).all() and (q[:, 0] >= 1).all()  # the first iteration asks
+    np.testing.assert_array_equal(np.cumsum(np.asarray(both["queries_iteration"])[0], axis=1), q)
+    assert (q[:, -1] <= 3 * 4).all()  # max_queries per iteration
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"setting": "episodic"}, r"\[arl\] table goes with setting = \"arl\""),
+    ({"task.name": "reaching"}, "needs a task with outcomes"),
+    ({"algorithm.reuse": 2}, "needs algorithm.reuse = 1"),
+    ({"arl.acquisition": "thompson"}, "arl.acquisition"),
+    ({"algorithm.name": "cma_es"}, "needs algorithm.name"),
+])
+def test_bad_arl_configs_name_the_field(over, match):
+    from hireps_jax.experiment import config
+
+    with pytest.raises(config.ConfigError, match=match):
+        arl_config(**over)

@@ -90,6 +90,12 @@ def add(data: GPData, x, y) -> GPData:
     )
 
 
+def latest(data: GPData, m: int) -> GPData:
+    """The last m rated rows (rows fill in order, `add`), padded: a fixed-size window."""
+    order = jnp.argsort(-jnp.where(data.mask, jnp.arange(data.mask.shape[0]), -1))[:m]
+    return GPData(data.x[order], data.y[order], data.mask[order])
+
+
 def kernel(params: GPParams, a, b):
     """k(a_i, b_j) [n, m] of the squared-exponential kernel (ARD if several lengths)."""
     ls = jnp.exp(params.log_lengths)
@@ -162,13 +168,16 @@ def _scales(data: GPData):
 
 
 def fit(key, data: GPData, ard: bool = False, mean: str = "constant", restarts: int | None = None,
-        steps: int = 60) -> GPParams:
+        steps: int = 30, start: GPParams | None = None) -> GPParams:
     """Hyperparameters maximising the log marginal likelihood (§4.2.1).
 
     The data are standardised (ratings by their mean and std, each outcome dimension by
     its std with ARD, all by their geometric mean otherwise) and the search runs in that frame within the `LOG_*` box: `restarts`
-    starts (default 20 with ARD, 5 isotropic) drawn around θ0 = 1, θ1 = 1, β = 0.1, each
-    `steps` L-BFGS steps (optax), vmapped; the best finite optimum is mapped back.
+    starts (default 20 with ARD, 5 isotropic) drawn around θ0 = 1, θ1 = 1, β = 0.1 (the
+    first one `start`, e.g. the previous fit, when given), each `steps` L-BFGS steps
+    (optax), vmapped; the best finite optimum is mapped back. Cost: every step
+    factorises the full padded [n, n] matrix, so keep n (`empty`) near the ratings
+    expected.
     `mean`: "constant" (m fitted), "centred" (m = mean rating) or "zero".
     """
     if mean not in MEANS:
@@ -206,7 +215,16 @@ def fit(key, data: GPData, ard: bool = False, mean: str = "constant", restarts: 
     base = jnp.concatenate([jnp.zeros(1 + nl), jnp.array([jnp.log(0.1), 0.0])])[:size]
     starts = base + jax.random.normal(key, (restarts, size)) * jnp.concatenate(
         [jnp.full(1 + nl, 0.7), jnp.array([1.0, 0.3])])[:size]
-    starts = starts.at[0].set(base).astype(data.y.dtype)
+    first = base
+    if start is not None:  # the given parameters in the standardised frame
+        s0 = _clip(start)
+        first = jnp.concatenate([
+            jnp.reshape(s0.log_signal - jnp.log(ys), (1,)),
+            jnp.broadcast_to(s0.log_lengths - jnp.log(xs[:nl]), (nl,)),
+            jnp.reshape(s0.log_noise - 2.0 * jnp.log(ys), (1,)),
+            jnp.reshape((s0.mean - centre) / ys, (1,)),
+        ])[:size]
+    starts = starts.at[0].set(first).astype(data.y.dtype)
     vs, losses = jax.vmap(run)(starts)
     losses = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
     p = unpack(vs[jnp.argmin(losses)])

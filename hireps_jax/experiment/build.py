@@ -4,6 +4,9 @@ infinite horizon or options) and its hyperparameters."""
 from __future__ import annotations
 
 from hireps_jax import features, registry
+from hireps_jax.arl.acquisition import Acquisition
+from hireps_jax.arl.epd import EPD
+from hireps_jax.arl.runner import ArlExperiment, RewardModel
 from hireps_jax.experiment.config import ExperimentConfig
 from hireps_jax.experiment.runner import Experiment
 from hireps_jax.experiment.step_runner import (
@@ -77,6 +80,26 @@ def _options(cfg: ExperimentConfig, task) -> OptionREPS:
     )
 
 
+def reward_model(cfg: ExperimentConfig, task) -> RewardModel:
+    """The reward learner of setting = "arl" from the config's [arl] table."""
+    r = cfg.arl
+    if r.acquisition == "epd":
+        selector = EPD(r.epd_kappa, r.epd_mode, r.epd_draws, r.noise_correction, r.max_queries)
+    else:
+        selector = Acquisition(r.acquisition, xi=r.xi, lam=r.lam, sparse=r.sparse, max_queries=r.max_queries)
+    return RewardModel(
+        selector=selector,
+        outcome_dim=task.outcome_dim,
+        history=r.history or cfg.iterations * cfg.samples_per_iteration,
+        capacity=r.capacity,
+        rater_sd=r.rater_sd,
+        ard=r.ard,
+        restarts=r.restarts,
+        mean=r.gp_mean,
+        fit_window=min(r.fit_window, r.capacity),
+    )
+
+
 def _tabular(cfg: ExperimentConfig, task) -> tabular_rl.TabularOptionRL:
     """Tabular activation and terminations, state-independent multinomial sub-policies
     (§3.5.2); `samples_per_iteration` episodes per iteration."""
@@ -140,6 +163,9 @@ _RUNNERS = {
 
 def experiment(cfg: ExperimentConfig):
     task = registry.make(cfg.task.name, **cfg.task.params)
+    if cfg.setting == "arl":
+        return ArlExperiment(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts,
+                             reward_model(cfg, task))
     tabular = cfg.setting == "options" and isinstance(task, tabular_rl.TabularWorld)
     run = TabularOptionsExperiment if tabular else _RUNNERS[cfg.setting]
     return run(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts)

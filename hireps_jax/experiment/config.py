@@ -132,13 +132,38 @@ class Hyperparameters(_AddedWhenSet):
              "pseudo_count", "q_init")
 
 
-class ExperimentConfig(_Strict):
+class ArlConfig(_Strict):
+    """Active reward learning (setting = "arl", chapter 4): the reward learner."""
+
+    acquisition: Literal["pi", "ei", "ucb", "hedge", "epd"] = Field(
+        "epd", description="generic acquisition function with the rules of §4.3.1, or EPD (§4.4)")
+    lam: float = Field(1.1, ge=0.0, description="generic AFs: query only if σ/√β > λ")
+    xi: float = Field(0.01, description="PI / EI: ξ added to the incumbent")
+    sparse: bool = Field(True, description="generic AFs: stop when the maximiser is already rated")
+    epd_kappa: float = Field(0.02, ge=0.0, description="EPD: query if EPD ≥ κ (eq. 4.4)")
+    epd_mode: Literal["sigma", "ucb", "lcb", "draws"] = "sigma"
+    epd_draws: int = Field(10, ge=1)
+    noise_correction: bool = Field(True, description="EPD: spread σ - √β (§4.4.1)")
+    history: int | None = Field(None, ge=1, description="candidates kept; default: all outcomes")
+    max_queries: int = Field(20, ge=1, description="ratings per iteration at most")
+    capacity: int = Field(150, ge=1, description="ratings the GP holds (every fit step factorises all)")
+    rater_sd: float = Field(20.0, ge=0.0, description="programmed expert's noise sd (§4.6.1)")
+    ard: bool = Field(False, description="one GP length scale per outcome dimension")
+    restarts: int | None = Field(None, ge=1, description="GP fit restarts (the first from the last fit); "
+                                 "default 20 ARD, 5 isotropic")
+    gp_mean: Literal["constant", "centred", "zero"] = "constant"
+    fit_window: int = Field(50, ge=2, description="the GP hyperparameters are fitted to the latest ratings")
+
+
+class ExperimentConfig(_AddedWhenSet):
+    ADDED = ("arl",)
+
     name: str
     description: str = ""
-    setting: Literal["episodic", "sequencing", "infinite", "options"] = Field(
+    setting: Literal["episodic", "sequencing", "infinite", "options", "arl"] = Field(
         "episodic",
-        description="episodic (Table 2.1), sequencing (2.2), infinite horizon (2.3) or "
-        "RL with options learned by weighted EM (§3.3.2)",
+        description="episodic (Table 2.1), sequencing (2.2), infinite horizon (2.3), "
+        "RL with options learned by weighted EM (§3.3.2) or active reward learning (Table 4.1)",
     )
     seeds: int = Field(10, ge=1)
     iterations: int = Field(50, ge=1)
@@ -149,6 +174,7 @@ class ExperimentConfig(_Strict):
     algorithm: AlgorithmConfig = Field(default_factory=AlgorithmConfig)
     hyperparameters: Hyperparameters = Field(default_factory=Hyperparameters)
     variants: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    arl: ArlConfig | None = None
 
     def static_key(self) -> str:
         """Everything that fixes shapes or code paths (i.e. all but hyperparameters)."""
@@ -288,6 +314,16 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         problems.append(f"{', '.join(tabular)}: read only by setting = \"options\" on a tabular "
                         f"task (e.g. gridworld); task {cfg.task.name!r} is not one, remove them")
     step_based = isinstance(task, StepTask)
+    if (cfg.arl is not None) != (cfg.setting == "arl"):
+        problems.append("an [arl] table goes with setting = \"arl\" (and only there); add or remove it"
+                        if cfg.arl is not None else "setting = \"arl\" needs an [arl] table")
+    if cfg.setting == "arl":
+        if not hasattr(task, "outcome_reward"):
+            problems.append(f"setting = \"arl\" needs a task with outcomes (outcome, outcome_reward); "
+                            f"task {cfg.task.name!r} has none (e.g. fivelink)")
+        if a.reuse != 1:
+            problems.append("setting = \"arl\" needs algorithm.reuse = 1: the rewards of reused "
+                            "samples would need their outcomes re-rated by the GP")
     if cfg.setting == "episodic" and step_based:
         problems.append(
             f"task {cfg.task.name!r} is a step task; set setting = \"sequencing\", \"infinite\" "
@@ -296,7 +332,7 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
     for key in ("em_iterations", "fit_executed"):
         if getattr(a, key) is not None and cfg.setting != "options":
             problems.append(f"algorithm.{key} is read only by setting = \"options\"; remove it")
-    if cfg.setting != "episodic" and not step_based:
+    if cfg.setting not in ("episodic", "arl") and not step_based:
         problems.append(f"task {cfg.task.name!r} is episodic; setting must be \"episodic\"")
     if cfg.setting != "episodic" and a.name not in ("hireps", "reps"):
         problems.append(f"setting = {cfg.setting!r} needs algorithm.name = \"hireps\" or \"reps\"")

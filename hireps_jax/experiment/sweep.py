@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from hireps_jax.experiment import build, config, store
-from hireps_jax.experiment.runner import default_block, init_carry, run
+from hireps_jax.experiment.runner import default_block, run
 
 
 @dataclasses.dataclass
@@ -243,7 +243,7 @@ def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | N
     carry, start, done = None, 0, {}
     ckpt = gdir / "checkpoint.npz" if gdir is not None else None
     if ckpt is not None and ckpt.exists():
-        one = jax.eval_shape(lambda: init_carry(exp.task, exp.learner, 0, group.points[0].hp))
+        one = jax.eval_shape(lambda: exp.init(0, group.points[0].hp))
         start, carry, done = store.load_checkpoint(ckpt, jax.tree.structure(one), ident)
     if gdir is not None:
         store.write_toml(gdir / "config.toml", cfg.model_dump(exclude={"variants"}))

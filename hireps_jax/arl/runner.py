@@ -1,0 +1,173 @@
+"""Active reward learning as an engine setting (Table 4.1, §4.4.2): `setting = "arl"`.
+
+One iteration, for a task with outcomes (`task.outcome(context, action)`, the outcome
+features φ(τ) the expert judges, and `task.outcome_reward(outcome)`, the programmed
+expert's true reward):
+
+1. N samples from the policy; their outcomes join the history of candidates (a ring of
+   the latest `history` outcomes);
+2. the reward learner's query loop (`acquisition.query_loop`): a generic acquisition
+   function with the rules of §4.3.1, or EPD on the policy learner's weights of these
+   samples (`epd.select`); the programmed expert rates R = R_true(o) + N(0, rater_sd²);
+3. after new ratings, the GP hyperparameters are refitted to the latest `fit_window`
+   ratings (a fit factorises its whole padded matrix at every step; the posterior uses
+   all ratings) from the previous ones (`gp.fit`, the first fit once
+   `min_ratings` are in; until then the initial θ with the mean rating as m: a zero
+   mean under ratings near 1000 would make the one rated outcome the maximiser of every
+   acquisition function, and sparse sampling would never ask again);
+4. the policy learner updates on the GP's mean rewards μ(o_i) (Table 4.1).
+
+Metrics per iteration: `reward` (true reward of the samples), `reward_eval` (true
+reward of the mean policy), `queries` (ratings so far), `queries_iteration`,
+`model_error` (RMS of μ - R_true over the samples), `gp_noise_sd` (√β), `gp_signal`
+(θ0), `gp_length` (mean θ1), `gp_mean` (m). Seeds vmap as in every setting; every
+seed has its own rater noise (its key).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from hireps_jax.arl import acquisition as A
+from hireps_jax.arl import epd as E
+from hireps_jax.arl import gp
+from hireps_jax.experiment.runner import first_nonfinite, scan_iterations
+
+
+class RewardLearner(NamedTuple):
+    """The reward learner's state: the candidates' history and the GP."""
+
+    outcomes: jax.Array  # [H, d] observed outcomes (ring)
+    observed: jax.Array  # [H] bool
+    rated: jax.Array  # [H] bool
+    cursor: jax.Array  # () next ring slot
+    data: gp.GPData  # the ratings, capacity C
+    params: gp.GPParams
+    gains: jax.Array  # [3] GP-Hedge
+    queries: jax.Array  # () ratings so far
+
+
+class ArlCarry(NamedTuple):
+    learner: object
+    task: object
+    key: jax.Array
+    reward: RewardLearner
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardModel:
+    """Static settings of the reward learner."""
+
+    selector: A.Acquisition | E.EPD
+    outcome_dim: int
+    history: int  # candidates kept (the history limit of §4.3.1 when smaller than all)
+    capacity: int  # ratings the GP holds
+    rater_sd: float = 20.0
+    ard: bool = False
+    restarts: int | None = None
+    fit_steps: int = 30
+    fit_window: int = 50  # the hyperparameters are fitted to the latest ratings only
+    mean: str = "constant"
+    min_ratings: int = 3
+    init_signal: float = 100.0  # initial θ0, √β and θ1 until the first fit
+    init_noise_sd: float = 20.0
+    init_length: float = 1.0
+
+    def init(self, dtype=jnp.float32) -> RewardLearner:
+        d = self.outcome_dim
+        params = gp.GPParams(jnp.log(jnp.asarray(self.init_signal, dtype)),
+                             jnp.log(jnp.full((d if self.ard else 1,), self.init_length, dtype)),
+                             jnp.log(jnp.asarray(self.init_noise_sd ** 2, dtype)), jnp.zeros((), dtype))
+        return RewardLearner(jnp.zeros((self.history, d), dtype), jnp.zeros(self.history, bool),
+                             jnp.zeros(self.history, bool), jnp.int32(0), gp.empty(self.capacity, d, dtype),
+                             params, jnp.zeros(len(A.PORTFOLIO), dtype), jnp.int32(0))
+
+
+@dataclasses.dataclass(frozen=True)
+class ArlExperiment:
+    """An episodic task with outcomes, a REPS/HiREPS policy learner and a reward model."""
+
+    task: object
+    learner: object
+    samples_per_iteration: int
+    eval_contexts: int
+    model: RewardModel
+
+    def __post_init__(self):
+        for attr in ("outcome", "outcome_reward"):
+            if not hasattr(self.task, attr):
+                raise ValueError(f"setting = \"arl\" needs a task with outcomes; task "
+                                 f"{type(self.task).__name__} has no {attr}()")
+
+    def init(self, seed, hp) -> ArlCarry:
+        key = jax.random.PRNGKey(seed)
+        k_task, k_learner = jax.random.split(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
+        return ArlCarry(self.learner.init(k_learner, hp), self.task.init(k_task), key, self.model.init())
+
+    def chunk(self, carry, hp, start, end, length: int):
+        return scan_iterations(self, carry, hp, start, end, length)
+
+    def _rater(self, key, o):
+        return self.task.outcome_reward(o) + self.model.rater_sd * jax.random.normal(key, (), o.dtype)
+
+    def iteration(self, carry: ArlCarry, hp, t):
+        task, learner, model, n = self.task, self.learner, self.model, self.samples_per_iteration
+        k_ctx, k_ask, k_query, k_fit, k_ectx = jax.random.split(jax.random.fold_in(carry.key, t), 5)
+        contexts = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ctx, n), carry.task)
+        actions, aux = learner.ask(k_ask, carry.learner, contexts, hp)
+        outcomes = jax.vmap(task.outcome)(contexts, jax.vmap(task.clip)(actions))
+        rl = carry.reward
+        idx = (rl.cursor + jnp.arange(n)) % model.history
+        rl = rl._replace(outcomes=rl.outcomes.at[idx].set(outcomes), observed=rl.observed.at[idx].set(True),
+                         rated=rl.rated.at[idx].set(False), cursor=(rl.cursor + n) % model.history)
+        cands = A.Candidates(rl.outcomes, rl.observed, rl.rated)
+
+        if isinstance(model.selector, E.EPD):
+            buffer, _ = learner.buffered(carry.learner, contexts, actions, aux, jnp.zeros(n))
+
+            def weights_fn(r):
+                w, _ = learner.weights(carry.learner.policy, buffer._replace(rewards=r), hp)
+                return w.reshape(-1)
+
+            select = E.select(model.selector, outcomes, weights_fn)
+        else:
+            acq = model.selector
+            select = lambda k, post, c, g: A.select(acq, k, post, c, g)  # noqa: E731
+        out = A.query_loop(k_query, select, rl.params, rl.data, cands, self._rater,
+                           model.selector.max_queries, rl.gains)
+        rated_n = jnp.sum(out.data.mask)
+        refit = (out.queries > 0) & (rated_n >= model.min_ratings)
+        # before the first fit: the initial θ with the mean of the ratings so far as m
+        centred = jnp.sum(jnp.where(out.data.mask, out.data.y, 0.0)) / jnp.maximum(rated_n, 1)
+        kept = rl.params._replace(mean=jnp.where(rated_n >= model.min_ratings, rl.params.mean, centred))
+        params = jax.lax.cond(
+            refit, lambda: gp.fit(k_fit, gp.latest(out.data, model.fit_window), model.ard, model.mean, model.restarts, model.fit_steps,
+                                  kept),
+            lambda: kept)
+        rl = rl._replace(rated=out.rated, data=out.data, params=params, gains=out.gains,
+                         queries=rl.queries + out.queries)
+        post = gp.condition(params, out.data)
+        mu, _ = gp.predict(post, outcomes, noise=False)
+        state, info = learner.tell(carry.learner, contexts, actions, aux, mu, hp)
+        true = jax.vmap(task.outcome_reward)(outcomes)
+        e_ctx = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ectx, self.eval_contexts), carry.task)
+        e_act = jax.vmap(task.clip)(learner.mean_action(state, e_ctx))
+        e_true = jax.vmap(lambda c, a: task.outcome_reward(task.outcome(c, a)))(e_ctx, e_act)
+        metrics = {
+            "reward": jnp.mean(true),
+            "reward_eval": jnp.mean(e_true),
+            "queries": rl.queries.astype(jnp.float32),
+            "queries_iteration": out.queries.astype(jnp.float32),
+            "model_error": jnp.sqrt(jnp.mean((mu - true) ** 2)),
+            "gp_noise_sd": jnp.sqrt(params.noise),
+            "gp_signal": jnp.exp(params.log_signal),
+            "gp_length": jnp.mean(jnp.exp(params.log_lengths)),
+            "gp_mean": params.mean,
+            "bad_reward": first_nonfinite(mu),
+            **info,
+        }
+        return carry._replace(learner=state, reward=rl), metrics
