@@ -745,8 +745,9 @@ def diagnose_options_pendulum():
     lines.append(
         "- Fitting the executed torques keeps the sub-policies inside the limit but no seed "
         "swings up, so the saturation does not explain the row; the per-decision gating of "
-        "chapter 2 swings up some seeds on the same task and budget, so the task and the REPS "
-        "weights are not what fails: what the EM-learned options lose (their persistence "
+        "chapter 2 clips as many torques and still swings up some seeds on the same task and "
+        "budget, so the task and the REPS weights are not what fails: what the EM-learned "
+        "options lose (their persistence "
         "through the terminations, no entropy bound on the option posteriors) is where the "
         "mechanism lies, not yet isolated.")
     return lines

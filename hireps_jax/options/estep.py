@@ -142,7 +142,7 @@ def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Poste
     # loop keeps only it and z_t, α̂_t(o, b) is rebuilt from them after the loop
     def fwd(prev_m, x):
         bt, new_t, stay_t, valid, first = x
-        into = jnp.where(first, 1.0, jnp.dot(prev_m, bt))  # Σ_p α̂(p) β_p(s_t)
+        into = jnp.where(first, 1.0, jnp.sum(prev_m * bt))  # Σ_p α̂(p) β_p(s_t)
         u = prev_m * stay_t + into * new_t  # Σ_b: b_t = 0 (the option goes on) + b_t = 1 (new)
         z = jnp.sum(u)
         m = jnp.where(valid, u / jnp.where(z > 0, z, 1.0), prev_m)  # z = 0: impossible step
@@ -158,7 +158,7 @@ def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Poste
     # backward (3.12): β̂_{t-1}(p) from step t, β̂ = 1 at and after the last valid step
     def bwd(beta_next, x):
         bt, new_t, stay_t, valid, zt = x
-        into = jnp.dot(new_t, beta_next)  # Σ_o π(o|s_t) π(a_t|s_t,o) β̂_t(o)
+        into = jnp.sum(new_t * beta_next)  # Σ_o π(o|s_t) π(a_t|s_t,o) β̂_t(o)
         beta = (bt * into + stay_t * beta_next) / jnp.where(zt > 0, zt, 1.0)
         return jnp.where(valid, beta, jnp.ones_like(beta)), beta_next  # emits β̂_t
 
