@@ -217,7 +217,9 @@ def test_cli_errors_are_one_line(tmp_path):
 
 
 def test_cli_refuses_a_run_that_does_not_fit_before_compiling(tmp_path):
-    big = BASE.replace("samples_per_iteration = 10", "samples_per_iteration = 100000000")
+    # carries of 16 GiB per seed: refused by the carry check, before anything compiles
+    # (a run whose carry fits but whose chunk does not is refused after compiling)
+    big = BASE.replace("samples_per_iteration = 10", "samples_per_iteration = 1000000000")
     t0 = time.perf_counter()
     code, output = cli("run", write(tmp_path, big), "--out", tmp_path / "o", "--no-progress")
     one_line_error(code, output, "GiB", "samples_per_iteration")
