@@ -165,6 +165,14 @@ def test_sparse_sampling_stops_at_a_rated_maximiser():
     assert int(dense.queries) == 3
 
 
+def test_a_full_gp_asks_no_more_ratings():
+    p, d, cands = setup(n_rated=5)
+    small = gp.GPData(d.x[:7], d.y[:7], d.mask[:7])  # room for 2 more
+    out = A.query_loop(jax.random.PRNGKey(0), lambda k, post, c, g: A.select(
+        A.Acquisition("ucb", lam=0.0, sparse=False), k, post, c, g), p, small, cands, rater(), 10)
+    assert int(out.queries) == 2 and bool(out.data.mask.all())
+
+
 def test_rating_update_of_the_mean_is_conditioning_on_the_new_rating():
     p, d, cands = setup()
     post = gp.condition(p, d)

@@ -17,7 +17,8 @@ outcomes (optionally only the latest `history`), rated ones included. Repeat: th
 candidate maximising u is nominated; if it is already rated, stop (sparse sampling); if
 σ(o)/√β ≤ λ, stop; else the rater rates it, the GP is conditioned on the new rating
 (hyperparameters fixed; the caller refits them after the loop, Table 4.1) and the
-search goes on, at most `max_queries` times. `query_loop` runs it under jit with a pure
+search goes on, at most `max_queries` times and never beyond the GP's capacity (a full
+`GPData` asks no more: a rating it could not hold would be lost). `query_loop` runs it under jit with a pure
 rater (key, outcome) -> rating; `select` is the one step a Python loop (a person
 rating) calls.
 """
@@ -147,7 +148,7 @@ def query_loop(key, select_fn: Callable, params: gp.GPParams, data: gp.GPData, c
         key, k_sel, k_rate = jax.random.split(key, 3)
         post = gp.condition(params, data)
         i, ok, j = select_fn(k_sel, post, cands._replace(rated=rated), gains)
-        ok = ok & (n < max_queries)
+        ok = ok & (n < max_queries) & ~jnp.all(data.mask)  # a full GP asks no more
         x = cands.x[i]
         y = rater(k_rate, x)
         new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), gp.add(data, x, y), data)

@@ -20,7 +20,8 @@ expert's true reward):
 Metrics per iteration: `reward` (true reward of the samples), `reward_eval` (true
 reward of the mean policy), `queries` (ratings so far), `queries_iteration`,
 `model_error` (RMS of μ - R_true over the samples), `gp_noise_sd` (√β), `gp_signal`
-(θ0), `gp_length` (mean θ1), `gp_mean` (m). Seeds vmap as in every setting; every
+(θ0), `gp_length` (mean θ1), `gp_mean` (m), `gp_full` (the GP holds `capacity` ratings
+and the loop asks no more; raise [arl] capacity). Seeds vmap as in every setting; every
 seed has its own rater noise (its key).
 """
 
@@ -167,6 +168,7 @@ class ArlExperiment:
             "gp_signal": jnp.exp(params.log_signal),
             "gp_length": jnp.mean(jnp.exp(params.log_lengths)),
             "gp_mean": params.mean,
+            "gp_full": jnp.all(out.data.mask),  # capacity reached: no more ratings are asked
             "bad_reward": first_nonfinite(mu),
             **info,
         }
