@@ -293,3 +293,40 @@ def test_bad_arl_configs_name_the_field(over, match):
 
     with pytest.raises(config.ConfigError, match=match):
         arl_config(**over)
+
+
+def test_ratings_are_committed_before_they_are_acknowledged_and_rebuild_the_gp(tmp_path):
+    from hireps_jax.arl.ratings import RatingError, RatingStore, terminal_rater
+
+    path = tmp_path / "r.sqlite"
+    store = RatingStore(path)
+    answers = iter(["abc", "2000", "nan", "640"])
+    seen = []
+
+    def ask(prompt):
+        seen.append(prompt)
+        return next(answers)
+
+    def check_stored(value):  # a second connection sees the rating once rate() returns
+        with RatingStore(path) as other:
+            assert other.ratings("run", 0)[-1][2] == value
+
+    rate = terminal_rater(store, "run", seed=0, low=0, high=1000, ask=ask, say=lambda s: None)
+    r = rate(3, np.array([0.1, 0.2]), "outcome")
+    assert r == 640.0 and len(seen) == 4 and "[0, 1000]" in seen[0]
+    check_stored(640.0)
+    store.add("run", 0, 4, [0.3, 0.4], 700.0)
+    store.add("run", 1, 4, [0.5, 0.6], 10.0)
+    store.close()  # a crash after the commit loses nothing
+    with RatingStore(path) as again:
+        d = again.gp_data("run", 0, capacity=4, dim=2)
+        np.testing.assert_allclose(d.x[:2], [[0.1, 0.2], [0.3, 0.4]], rtol=1e-6)
+        np.testing.assert_allclose(d.y[:2], [640.0, 700.0])
+        assert d.mask.tolist() == [True, True, False, False]
+        with pytest.raises(RatingError, match="capacity 1"):
+            again.gp_data("run", 0, capacity=1, dim=2)
+        with pytest.raises(RatingError, match="size 2, got 3"):
+            again.add("run", 0, 5, [1.0, 2.0, 3.0], 5.0)
+        with pytest.raises(RatingError, match="not a finite number"):
+            again.add("run", 0, 5, [1.0, 2.0], float("inf"))
+        assert len(again.ratings("run")) == 3
