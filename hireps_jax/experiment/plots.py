@@ -35,8 +35,9 @@ METRICS = {
     "final_reward": "final (zone) reward of the samples",
     "clipped": "fraction of clipped actions",
     "steps": "steps to the goal (tabular worlds)",
+    "queries": "ratings asked for so far",
 }
-DEFAULT_METRICS = ("reward_eval", "reward", "active_options", "steps")
+DEFAULT_METRICS = ("reward_eval", "reward", "active_options", "steps", "queries")
 # metrics with a bounded range (counts, fractions): their band is clipped, see `band`
 BOUNDED = {"active_options", "clipped", "clipped_fraction", "physics_ok", "converged"}
 
