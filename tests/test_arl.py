@@ -228,7 +228,7 @@ def test_reps_weights_of_an_engine_learner():
     state = learner.init(jax.random.PRNGKey(0), hp)
     acts, aux = learner.ask(jax.random.PRNGKey(1), state, jnp.zeros((20, 0)), hp)
     state, _ = learner.tell(state, jnp.zeros((20, 0)), acts, aux, -jnp.sum(acts ** 2, axis=1), hp)
-    f = E.reps_weights(learner, state, hp)
+    f = E.reps_weights(learner, state.policy, state.buffer, hp)
     w = f(-jnp.sum(state.buffer.actions ** 2, axis=1))
     np.testing.assert_allclose(w.sum(), 1.0, rtol=1e-5)
     assert E.kl_weights(w, w) == pytest.approx(0.0, abs=1e-6)

@@ -67,6 +67,10 @@ def means_after_rating(post: gp.GPPosterior, sample_x, cand_x, ratings):
     """μ*(x_i) [C, K, N] after one rating R = ratings[c, k] of candidate c."""
     mu_s, _ = gp.predict(post, sample_x, noise=False)
     mu_c, var_c = gp.predict(post, cand_x)  # Var(o) + β
+    return _shifted_means(post, sample_x, cand_x, ratings, mu_s, mu_c, var_c)
+
+
+def _shifted_means(post, sample_x, cand_x, ratings, mu_s, mu_c, var_c):
     gain = gp.posterior_cov(post, sample_x, cand_x) / var_c[None, :]  # [N, C]
     return mu_s + (ratings - mu_c[:, None])[:, :, None] * gain.T[:, None, :]
 
@@ -82,7 +86,7 @@ def divergence(cfg: EPD, key, post: gp.GPPosterior, cand_x, sample_x, weights_fn
     base = weights_fn(mu_s)
     mu_c, var_c = gp.predict(post, cand_x)
     ratings = hypothetical_ratings(cfg, key, mu_c, jnp.sqrt(var_c), post.params.noise)
-    after = means_after_rating(post, sample_x, cand_x, ratings)  # [C, K, N]
+    after = _shifted_means(post, sample_x, cand_x, ratings, mu_s, mu_c, var_c)  # [C, K, N]
     w = jax.vmap(jax.vmap(weights_fn))(after)
     kl = jax.vmap(jax.vmap(kl_weights, (0, None)), (0, None))(w, base)  # [C, K]
     return jnp.mean(kl, axis=1), base
@@ -100,13 +104,13 @@ def select(cfg: EPD, sample_x, weights_fn: Callable):
     return fn
 
 
-def reps_weights(learner, state, hp):
+def reps_weights(learner, policy, buffer, hp):
     """f(r) of an engine HiREPS / REPS learner: the flattened sample weights (eq. 2.16)
-    of its buffered samples with rewards r [buffer size] (`HiREPS.weights`)."""
+    of `buffer`'s samples (e.g. `HiREPS.buffered`) under `policy` with rewards r
+    [buffer size] (`HiREPS.weights`)."""
 
     def fn(rewards):
-        buffer = state.buffer._replace(rewards=jnp.where(state.buffer.valid, rewards, 0.0))
-        w, _ = learner.weights(state.policy, buffer, hp)
+        w, _ = learner.weights(policy, buffer._replace(rewards=jnp.where(buffer.valid, rewards, 0.0)), hp)
         return w.reshape(-1)
 
     return fn

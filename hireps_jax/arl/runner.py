@@ -28,6 +28,7 @@ seed has its own rater noise (its key).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -36,7 +37,7 @@ import jax.numpy as jnp
 from hireps_jax.arl import acquisition as A
 from hireps_jax.arl import epd as E
 from hireps_jax.arl import gp
-from hireps_jax.experiment.runner import first_nonfinite, scan_iterations
+from hireps_jax.experiment.runner import first_nonfinite, init_carry, scan_iterations
 
 
 class RewardLearner(NamedTuple):
@@ -105,9 +106,7 @@ class ArlExperiment:
                                  f"{type(self.task).__name__} has no {attr}()")
 
     def init(self, seed, hp) -> ArlCarry:
-        key = jax.random.PRNGKey(seed)
-        k_task, k_learner = jax.random.split(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
-        return ArlCarry(self.learner.init(k_learner, hp), self.task.init(k_task), key, self.model.init())
+        return ArlCarry(*init_carry(self.task, self.learner, seed, hp), self.model.init())
 
     def chunk(self, carry, hp, start, end, length: int):
         return scan_iterations(self, carry, hp, start, end, length)
@@ -129,15 +128,10 @@ class ArlExperiment:
 
         if isinstance(model.selector, E.EPD):
             buffer, _ = learner.buffered(carry.learner, contexts, actions, aux, jnp.zeros(n))
-
-            def weights_fn(r):
-                w, _ = learner.weights(carry.learner.policy, buffer._replace(rewards=r), hp)
-                return w.reshape(-1)
-
+            weights_fn = E.reps_weights(learner, carry.learner.policy, buffer, hp)
             select = E.select(model.selector, outcomes, weights_fn)
         else:
-            acq = model.selector
-            select = lambda k, post, c, g: A.select(acq, k, post, c, g)  # noqa: E731
+            select = functools.partial(A.select, model.selector)
         out = A.query_loop(k_query, select, rl.params, rl.data, cands, self._rater,
                            model.selector.max_queries, rl.gains)
         rated_n = jnp.sum(out.data.mask)

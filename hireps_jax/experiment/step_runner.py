@@ -51,15 +51,19 @@ def _reset(task: StepTask, key, task_state, n):
     return jax.vmap(task.reset, (0, None))(jax.random.split(key, n), task_state)
 
 
-class _StepExperiment:
-    """What both step runners share: init, chunk, and one iteration's
-    explore → tell → evaluate with the mean policy (subclasses give `rollout`)."""
+class _Scanned:
+    """init and chunk of every runner here: the shared carry, iterations by lax.scan."""
 
     def init(self, seed, hp) -> Carry:
         return init_carry(self.task, self.learner, seed, hp)
 
     def chunk(self, carry: Carry, hp, start, end, length: int):
         return scan_iterations(self, carry, hp, start, end, length)
+
+
+class _StepExperiment(_Scanned):
+    """What the sequencing and infinite-horizon runners share: one iteration's
+    explore → tell → evaluate with the mean policy (subclasses give `rollout`)."""
 
     def _learn(self, carry: Carry, hp, t):
         """Returns (carry after the update, exploration batch, evaluation batch, metrics)."""
@@ -214,7 +218,7 @@ class InfiniteExperiment(_StepExperiment):
 
 
 @dataclasses.dataclass(frozen=True)
-class OptionsExperiment:
+class OptionsExperiment(_Scanned):
     """Reinforcement learning with options (§3.3.2): M rollouts per iteration with the
     option policy, which carries the active option from decision to decision (b_1 = 1,
     then terminations β_{o_{t-1}}(s_t)); each ends at a reset (probability ρ per
@@ -235,12 +239,6 @@ class OptionsExperiment:
                 f"OptionsExperiment: samples_per_iteration (rollouts) = {self.samples_per_iteration} "
                 f"but the learner was built for rollouts = {self.learner.rollouts}"
             )
-
-    def init(self, seed, hp) -> Carry:
-        return init_carry(self.task, self.learner, seed, hp)
-
-    def chunk(self, carry: Carry, hp, start, end, length: int):
-        return scan_iterations(self, carry, hp, start, end, length)
 
     def rollout(self, key, carry: Carry, n: int, greedy: bool, resets: bool):
         task, ts, learner = self.task, carry.task, self.learner
@@ -285,7 +283,7 @@ class OptionsExperiment:
 
 
 @dataclasses.dataclass(frozen=True)
-class TabularOptionsExperiment:
+class TabularOptionsExperiment(_Scanned):
     """Options on a tabular world (§3.5.2, Table 3.1): each iteration samples
     `samples_per_iteration` episodes with the option policy, estimates Q (LSPI or
     Q-learning), weighs every step by exp((Q - V)/η), fits by weighted EM and mixes with
@@ -309,12 +307,6 @@ class TabularOptionsExperiment:
         if self.learner.n_states != self.task.n_states:
             raise ValueError(f"TabularOptionsExperiment: the learner has {self.learner.n_states} states, "
                              f"the world {self.task.n_states}")
-
-    def init(self, seed, hp) -> Carry:
-        return init_carry(self.task, self.learner, seed, hp)
-
-    def chunk(self, carry: Carry, hp, start, end, length: int):
-        return scan_iterations(self, carry, hp, start, end, length)
 
     def iteration(self, carry: Carry, hp, t):
         k_run, k_eval = jax.random.split(jax.random.fold_in(carry.key, t))
