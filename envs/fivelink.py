@@ -83,6 +83,15 @@ class FiveLinkReaching(EpisodicTask):
         del context
         return self.joint_trajectory(action)[-1]
 
+    def scene(self, context, action) -> tuple[jax.Array, jax.Array]:
+        """What the rating page draws (`hireps_jax.arl.web`): the base and the five joint
+        ends over the movement (n_steps + 1, 6, 2), and the goal (1, 2)."""
+        del context
+        angles = jnp.cumsum(self.joint_trajectory(action), -1)
+        links = jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)  # unit links
+        joints = jnp.concatenate([jnp.zeros_like(links[:, :1]), jnp.cumsum(links, 1)], 1)
+        return joints, jnp.array([[self.goal_x, self.goal_y]], joints.dtype)
+
     def outcome_reward(self, outcome) -> jax.Array:
         """The hand-coded reward of an outcome: 1000 - 100 ‖p_end(q_T) - p_goal‖."""
         ee = end_effector(outcome, jnp.ones(self.n_links, outcome.dtype))

@@ -1,4 +1,4 @@
-"""The `hireps` command: run, sweep, plot, tasks."""
+"""The `hireps` command: run, sweep, rate, plot, tasks."""
 
 from __future__ import annotations
 
@@ -53,9 +53,10 @@ def _parse_sets(sets: list[str], single: bool = False) -> dict:
 
 def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optional[int],
              seeds: Optional[int], out: Optional[Path], progress: bool, overwrite: bool,
-             block: Optional[int], debug: bool):
+             block: Optional[int], debug: bool, rating: Optional[dict] = None):
     """Plan, run and plot; `sets` are --set items, a grid of values (sweep) or single
-    overrides (run). Every expected failure is one line on stderr (exit 2), Ctrl-C
+    overrides (run). With `rating` (host, port, variant) one seed runs with a person
+    rating on the web page. Every expected failure is one line on stderr (exit 2), Ctrl-C
     keeps the finished chunks (exit 130)."""
     from hireps_jax.experiment.config import ConfigError
 
@@ -66,6 +67,9 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
     sweep, overrides = (parsed, {}) if grid else ({}, parsed)
     if iterations is not None:
         overrides["iterations"] = iterations
+    if rating is not None:  # one seed, a checkpoint after every iteration
+        overrides.update({"arl.rater": "person", "chunk": 1})
+        seeds, block = 1, 1
     try:
         import tomllib
 
@@ -76,6 +80,7 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
 
         expected = (config.ConfigError, SolverError, PhysicsError, TaskError, ResourceError,
                     store.RunFolderError, ValueError, OSError)
+        server = None
         previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
         try:
             cfg = config.load(config_path, overrides)
@@ -88,6 +93,12 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
                 config.set_dotted(base, key, value)
             if sweep:
                 base["sweep"] = sweep
+            if rating is not None:
+                from hireps_jax.arl import web
+
+                groups, server = web.attach(groups, out, **rating)
+                server.__enter__()
+                typer.echo(f"rate the outcomes at {server.url} (ratings: {server.session.store.path})", err=True)
             _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base,
                                        overwrite=overwrite, block=block,
                                        say=lambda m: typer.echo(m, err=True))
@@ -101,9 +112,12 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
                 raise
             lines = [line.strip() for line in str(err).splitlines() if line.strip()]
             _fail(f"the computation failed: {lines[0][:400] if lines else type(err).__name__}"
-                  " (--debug shows the traceback)")
+                  " (--debug shows the traceback)"
+                  + ("; every rating given is stored, the same command resumes the run" if server else ""))
         finally:
             signal.signal(signal.SIGTERM, previous)
+            if server is not None:
+                server.__exit__(None, None, None)
     except KeyboardInterrupt as stop:
         typer.secho(getattr(stop, "message", "interrupted"), fg="yellow", err=True)
         sys.stderr.flush()
@@ -145,6 +159,26 @@ def sweep(
 ):
     """Run a grid: numeric hyperparameters are batched, other keys compile once per value."""
     _execute(config_path, set_, True, iterations, seeds, out, progress, overwrite, block, debug)
+
+
+@app.command()
+def rate(
+    config_path: Annotated[Path, typer.Argument(metavar="CONFIG", help='TOML config with setting = "arl"')],
+    variant: Annotated[Optional[str], typer.Option(help="the variant to rate (configs with variants)")] = None,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE override (repeatable)")] = None,
+    iterations: Annotated[Optional[int], ITERATIONS] = None,
+    out: Annotated[Optional[Path], OUT] = None,
+    host: Annotated[str, typer.Option(help="address the page is served on (loopback: this machine only)")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(min=0, max=65535, help="port (0: any free one)")] = 8765,
+    overwrite: Annotated[bool, OVERWRITE] = False,
+    progress: Annotated[bool, typer.Option(help="show progress")] = True,
+    debug: Annotated[bool, DEBUG] = False,
+):
+    """Active reward learning rated by a person on a local web page (one seed): prints the
+    page's address; every rating is stored in RUN_DIR/ratings.sqlite before it is
+    acknowledged, and rerunning the same command resumes from the stored ratings."""
+    _execute(config_path, set_ or [], False, iterations, None, out, progress, overwrite, None, debug,
+             rating={"host": host, "port": port, "variant": variant})
 
 
 @app.command()

@@ -119,7 +119,7 @@ def truth(x):
 
 
 def rater(sd=20.0):
-    return lambda key, x: truth(x) + sd * jax.random.normal(key, (), x.dtype)
+    return lambda key, x, query: truth(x) + sd * jax.random.normal(key, (), x.dtype)
 
 
 def setup(n_cands=30, n_rated=5):

@@ -18,9 +18,10 @@ candidate maximising u is nominated; if it is already rated, stop (sparse sampli
 σ(o)/√β ≤ λ, stop; else the rater rates it, the GP is conditioned on the new rating
 (hyperparameters fixed; the caller refits them after the loop, Table 4.1) and the
 search goes on, at most `max_queries` times and never beyond the GP's capacity (a full
-`GPData` asks no more: a rating it could not hold would be lost). `query_loop` runs it under jit with a pure
-rater (key, outcome) -> rating; `select` is the one step a Python loop (a person
-rating) calls.
+`GPData` asks no more: a rating it could not hold would be lost). `query_loop` runs it
+under jit with a rater (key, outcome, Query) -> rating: a pure function (the programmed
+expert) or a host callback that asks a person only when `Query.asked` (the web page of
+`arl.web`).
 """
 
 from __future__ import annotations
@@ -46,6 +47,16 @@ class Candidates(NamedTuple):
     x: jax.Array
     mask: jax.Array
     rated: jax.Array
+
+
+class Query(NamedTuple):
+    """What a rater is told besides the outcome: the candidate's index, whether the
+    rating is asked for (the loop also calls the rater when it stops; the rating is
+    then discarded) and the number of ratings the GP holds (this query's index)."""
+
+    index: jax.Array
+    asked: jax.Array
+    count: jax.Array
 
 
 class QueryResult(NamedTuple):
@@ -136,8 +147,8 @@ def select(acq: Acquisition, key, post: gp.GPPosterior, cands: Candidates, gains
 def query_loop(key, select_fn: Callable, params: gp.GPParams, data: gp.GPData, cands: Candidates,
                rater: Callable, max_queries: int, gains=None) -> QueryResult:
     """The query loop of one iteration under jit: `select_fn(key, post, cands, gains)`
-    -> (i, query?, j) (`select` with an `Acquisition`, or `epd.select`), `rater(key, x)`
-    -> rating. GP-Hedge's gains (zeros if not given) grow by μ(o_j)/θ0 of each query."""
+    -> (i, query?, j) (`select` with an `Acquisition`, or `epd.select`), `rater(key, x,
+    Query)` -> rating. GP-Hedge's gains (zeros if not given) grow by μ(o_j)/θ0 of each query."""
     gains = jnp.zeros(len(PORTFOLIO), data.y.dtype) if gains is None else gains
 
     def cond(c):
@@ -150,7 +161,7 @@ def query_loop(key, select_fn: Callable, params: gp.GPParams, data: gp.GPData, c
         i, ok, j = select_fn(k_sel, post, cands._replace(rated=rated), gains)
         ok = ok & (n < max_queries) & ~jnp.all(data.mask)  # a full GP asks no more
         x = cands.x[i]
-        y = rater(k_rate, x)
+        y = rater(k_rate, x, Query(i, ok, jnp.sum(data.mask)))
         new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), gp.add(data, x, y), data)
         mu_j, _ = gp.predict(gp.condition(params, new), x[None], noise=False)
         gains = jnp.where(ok, gains.at[j].add(mu_j[0] / jnp.exp(params.log_signal)), gains)

@@ -18,6 +18,7 @@ import datetime
 import json
 import math
 import sqlite3
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -44,12 +45,14 @@ class RatingError(ValueError):
 
 
 class RatingStore:
-    """Ratings of outcomes per (run, seed), in the order they were given."""
+    """Ratings of outcomes per (run, seed), in the order they were given. One store may
+    be shared by threads (the web page's server and the learner's callback)."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path)
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")  # durable at commit
         self._db.execute(SCHEMA)
@@ -73,11 +76,11 @@ class RatingStore:
         o = np.asarray(outcome, float).reshape(-1)
         if not np.isfinite(o).all():
             raise RatingError(f"outcome {o.tolist()} has non-finite entries; fix the task's outcome()")
-        row = self._db.execute("SELECT outcome FROM ratings WHERE run = ? LIMIT 1", (run,)).fetchone()
-        if row is not None and len(json.loads(row[0])) != o.size:
-            raise RatingError(f"run {run!r} stores outcomes of size {len(json.loads(row[0]))}, got "
-                              f"{o.size}; use another run name for another task")
-        with self._db:  # commits (or rolls back) before returning
+        with self._lock, self._db:  # commits (or rolls back) before returning
+            row = self._db.execute("SELECT outcome FROM ratings WHERE run = ? LIMIT 1", (run,)).fetchone()
+            if row is not None and len(json.loads(row[0])) != o.size:
+                raise RatingError(f"run {run!r} stores outcomes of size {len(json.loads(row[0]))}, got "
+                                  f"{o.size}; use another run name for another task")
             cur = self._db.execute(
                 "INSERT INTO ratings (run, seed, iteration, outcome, rating, created) VALUES (?, ?, ?, ?, ?, ?)",
                 (run, int(seed), int(iteration), json.dumps(o.tolist()), rating,
@@ -90,7 +93,8 @@ class RatingStore:
         args: tuple = (run,)
         if seed is not None:
             q, args = q + " AND seed = ?", (run, int(seed))
-        rows = self._db.execute(q + " ORDER BY id", args).fetchall()
+        with self._lock:
+            rows = self._db.execute(q + " ORDER BY id", args).fetchall()
         return [(it, np.asarray(json.loads(o)), r) for it, o, r in rows]
 
     def gp_data(self, run: str, seed: int, capacity: int, dim: int, dtype=jnp.float32) -> gp.GPData:

@@ -17,6 +17,11 @@ expert's true reward):
    acquisition function, and sparse sampling would never ask again);
 4. the policy learner updates on the GP's mean rewards μ(o_i) (Table 4.1).
 
+A person rates through `ask` (the web page of `hireps_jax.arl.web`, `hireps rate`): a
+host callback (idempotent: a query asked again returns its stored rating) inside the query loop with the iteration, the query's index, the
+outcome and the task's `scene(context, action)` of that sample (what the page draws;
+empty for a task without one); it returns only once the rating is stored.
+
 Metrics per iteration: `reward` (true reward of the samples), `reward_eval` (true
 reward of the mean policy), `queries` (ratings so far), `queries_iteration`,
 `model_error` (RMS of μ - R_true over the samples), `gp_noise_sd` (√β), `gp_signal`
@@ -29,7 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +49,7 @@ class RewardLearner(NamedTuple):
     """The reward learner's state: the candidates' history and the GP."""
 
     outcomes: jax.Array  # [H, d] observed outcomes (ring)
+    executed: jax.Array  # [H, context + action dims] their samples, kept for a person's page ([H, 0] otherwise)
     observed: jax.Array  # [H] bool
     rated: jax.Array  # [H] bool
     cursor: jax.Array  # () next ring slot
@@ -74,17 +80,19 @@ class RewardModel:
     fit_steps: int = 30
     fit_window: int = 50  # the hyperparameters are fitted to the latest ratings only
     mean: str = "constant"
-    min_ratings: int = 3
+    min_ratings: int = 5
+    person: bool = False  # a person rates (ArlExperiment.ask), not the programmed expert
     init_signal: float = 100.0  # initial θ0, √β and θ1 until the first fit
     init_noise_sd: float = 20.0
     init_length: float = 1.0
 
-    def init(self, dtype=jnp.float32) -> RewardLearner:
+    def init(self, dtype=jnp.float32, executed_dim: int = 0) -> RewardLearner:
         d = self.outcome_dim
         params = gp.GPParams(jnp.log(jnp.asarray(self.init_signal, dtype)),
                              jnp.log(jnp.full((d if self.ard else 1,), self.init_length, dtype)),
                              jnp.log(jnp.asarray(self.init_noise_sd ** 2, dtype)), jnp.zeros((), dtype))
-        return RewardLearner(jnp.zeros((self.history, d), dtype), jnp.zeros(self.history, bool),
+        return RewardLearner(jnp.zeros((self.history, d), dtype), jnp.zeros((self.history, executed_dim), dtype),
+                             jnp.zeros(self.history, bool),
                              jnp.zeros(self.history, bool), jnp.int32(0), gp.empty(self.capacity, d, dtype),
                              params, jnp.zeros(len(A.PORTFOLIO), dtype), jnp.int32(0))
 
@@ -98,6 +106,7 @@ class ArlExperiment:
     samples_per_iteration: int
     eval_contexts: int
     model: RewardModel
+    ask: Callable | None = None  # a person: ask(iteration, count, asked, outcome, points, marks) -> rating
 
     def __post_init__(self):
         for attr in ("outcome", "outcome_reward"):
@@ -106,13 +115,32 @@ class ArlExperiment:
                                  f"{type(self.task).__name__} has no {attr}()")
 
     def init(self, seed, hp) -> ArlCarry:
-        return ArlCarry(*init_carry(self.task, self.learner, seed, hp), self.model.init())
+        if self.model.person and self.ask is None:
+            raise ValueError('arl.rater = "person" is rated on a web page: run the config with '
+                             '`hireps rate CONFIG` (or set arl.rater = "programmed")')
+        shown = self.task.context_dim + self.task.action_dim if self.ask else 0
+        return ArlCarry(*init_carry(self.task, self.learner, seed, hp), self.model.init(executed_dim=shown))
 
     def chunk(self, carry, hp, start, end, length: int):
         return scan_iterations(self, carry, hp, start, end, length)
 
-    def _rater(self, key, o):
+    def _rater(self, key, o, query):
+        del query
         return self.task.outcome_reward(o) + self.model.rater_sd * jax.random.normal(key, (), o.dtype)
+
+    def _person(self, executed, t, key, o, query):
+        """The rating of a person (`ask` on the host), shown the queried sample's scene."""
+        del key
+        task = self.task
+        context, action = jnp.split(executed[query.index], [task.context_dim])
+        if hasattr(task, "scene"):
+            points, marks = task.scene(context, task.clip(action))
+        else:
+            points, marks = jnp.zeros((0, 0, 2), o.dtype), jnp.zeros((0, 2), o.dtype)
+        # a pure callback (io_callback does not vmap through the engine's conds): `ask` is
+        # idempotent, a repeated call of a rated query returns the stored rating
+        return jax.pure_callback(self.ask, jax.ShapeDtypeStruct((), o.dtype), t, query.count, query.asked, o,
+                                 points, marks, vmap_method="sequential")
 
     def iteration(self, carry: ArlCarry, hp, t):
         task, learner, model, n = self.task, self.learner, self.model, self.samples_per_iteration
@@ -122,7 +150,9 @@ class ArlExperiment:
         outcomes = jax.vmap(task.outcome)(contexts, jax.vmap(task.clip)(actions))
         rl = carry.reward
         idx = (rl.cursor + jnp.arange(n)) % model.history
-        rl = rl._replace(outcomes=rl.outcomes.at[idx].set(outcomes), observed=rl.observed.at[idx].set(True),
+        executed = jnp.concatenate([contexts, actions], -1)[:, :rl.executed.shape[1]]
+        rl = rl._replace(outcomes=rl.outcomes.at[idx].set(outcomes), executed=rl.executed.at[idx].set(executed),
+                         observed=rl.observed.at[idx].set(True),
                          rated=rl.rated.at[idx].set(False), cursor=(rl.cursor + n) % model.history)
         cands = A.Candidates(rl.outcomes, rl.observed, rl.rated)
 
@@ -132,7 +162,8 @@ class ArlExperiment:
             select = E.select(model.selector, outcomes, weights_fn)
         else:
             select = functools.partial(A.select, model.selector)
-        out = A.query_loop(k_query, select, rl.params, rl.data, cands, self._rater,
+        rater = self._rater if self.ask is None else functools.partial(self._person, rl.executed, t)
+        out = A.query_loop(k_query, select, rl.params, rl.data, cands, rater,
                            model.selector.max_queries, rl.gains)
         rated_n = jnp.sum(out.data.mask)
         refit = (out.queries > 0) & (rated_n >= model.min_ratings)

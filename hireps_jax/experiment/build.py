@@ -97,6 +97,8 @@ def reward_model(cfg: ExperimentConfig, task) -> RewardModel:
         restarts=r.restarts,
         mean=r.gp_mean,
         fit_window=min(r.fit_window, r.capacity),
+        min_ratings=r.min_ratings,
+        person=r.rater == "person",
     )
 
 

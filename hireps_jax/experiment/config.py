@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 ALGORITHMS = ("hireps", "reps", "cma_es", "xnes", "snes", "pibb")
 
@@ -153,6 +153,22 @@ class ArlConfig(_Strict):
                                  "default 20 ARD, 5 isotropic")
     gp_mean: Literal["constant", "centred", "zero"] = "constant"
     fit_window: int = Field(50, ge=2, description="the GP hyperparameters are fitted to the latest ratings")
+    min_ratings: int = Field(5, ge=2, description="ratings before the first hyperparameter fit (fewer "
+                             "make an ill-conditioned likelihood)")
+    rater: Literal["programmed", "person"] = Field(
+        "programmed", description="programmed: true reward + N(0, rater_sd²); person: the web page of "
+        "`hireps rate CONFIG` (one seed)")
+    rating_low: float = Field(0.0, description="person: the bottom of the rating slider")
+    rating_high: float = Field(1000.0, description="person: the top of the rating slider")
+    rater_timeout_s: float = Field(600.0, gt=0.0, description="person: seconds to wait for a rating "
+                                   "before the run stops (checkpointed; rerun to resume)")
+
+    @model_validator(mode="after")
+    def _scale(self):
+        if not self.rating_low < self.rating_high:
+            raise ValueError(f"arl.rating_low ({self.rating_low}) must be below arl.rating_high "
+                             f"({self.rating_high})")
+        return self
 
 
 class ExperimentConfig(_AddedWhenSet):

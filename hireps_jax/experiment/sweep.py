@@ -205,16 +205,17 @@ def _run_differences(stored: list, now: list[dict]) -> list[str]:
 
 
 RUN_FILES = ("record.json", "config.toml", "learning_curves.png")
+KEPT_FILES = ("ratings.sqlite",)  # a person's ratings (hireps rate): belong to the folder, never cleared
 
 
 def _has_results(out: Path) -> bool:
     return any(out.glob("group_*/metrics.npz")) or any(out.glob("group_*/checkpoint.npz"))
 
 
-def _is_run_file(path: Path) -> bool:
+def _is_run_file(path: Path, names=RUN_FILES + KEPT_FILES) -> bool:
     name = path.name.lstrip(".")  # temporary files of an interrupted write start with "."
     return (path.is_dir() and path.name.startswith("group_")) or any(
-        name == f or name.startswith(f + ".") for f in RUN_FILES)
+        name == f or name.startswith((f + ".", f + "-")) for f in names)
 
 
 def _clear(out: Path) -> None:
@@ -222,7 +223,7 @@ def _clear(out: Path) -> None:
     for path in out.iterdir():
         if path.is_dir() and path.name.startswith("group_"):
             shutil.rmtree(path)
-        elif _is_run_file(path):
+        elif _is_run_file(path, RUN_FILES):
             path.unlink()
 
 

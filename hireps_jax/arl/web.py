@@ -1,0 +1,220 @@
+"""The rating page: a person rates the learner's queries in a browser (§4.6.1's interface).
+
+`hireps rate CONFIG` runs one seed of a `setting = "arl"` config with this page as the
+rater. The learner's query loop calls `RatingSession.ask` (a host callback, see
+`arl.runner`), which publishes the query and blocks until the page answers. The page
+(`rate.html`, served by Flask on 127.0.0.1 by default) polls `GET /api/query`, draws the
+queried rollout from the task's `scene` (the arm's joints over the movement and the
+goal; a bar plot of the outcome for a task without one), and sends the vertical
+slider's value with `POST /api/rate`. The rating is committed to SQLite
+(`ratings.RatingStore`) before the page gets its acknowledgement, so a closed browser, a
+killed server or a crash loses no rating.
+
+A restarted run replays: the learner is deterministic given its seed, so it asks the
+same queries again, and `ask` answers query k from the k-th stored rating of the run
+(after checking that its outcome is the stored one) until the stored ratings run out;
+then it asks the page again. Runs are told apart by `run` (the config's name and a hash
+of its identity: another config never reuses these ratings).
+
+Refused, with a message and nothing stored: a rating outside [low, high], NaN or
+empty; a second answer to the same query; an answer to a query that is not pending;
+requests from another host than this one when the server is bound to loopback (and
+requests naming another Host, against DNS rebinding). A query that nobody answers within
+`timeout_s` stops the run with `RaterTimeout`; the run's checkpoint and every stored
+rating stay, and the same command resumes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import ipaddress
+import json
+import logging
+import math
+import threading
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from flask import Flask, abort, jsonify, request
+from werkzeug.serving import make_server
+
+from hireps_jax.arl.ratings import RatingError, RatingStore
+
+
+class RaterTimeout(RuntimeError):
+    """Nobody rated the pending query in time."""
+
+
+def _loopback(host: str) -> bool:
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class RatingSession:
+    """The pending query of one (run, seed) and the ratings given to it."""
+
+    def __init__(self, store: RatingStore, run: str, seed: int = 0, low: float = 0.0,
+                 high: float = 1000.0, timeout_s: float = 600.0):
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ValueError(f"the rating scale needs finite low < high; got [{low}, {high}]")
+        if not timeout_s > 0:
+            raise ValueError(f"timeout_s must be positive; got {timeout_s}")
+        self.store, self.run, self.seed = store, run, int(seed)
+        self.low, self.high, self.timeout_s = float(low), float(high), float(timeout_s)
+        self._cond = threading.Condition()
+        self._pending: dict | None = None
+        self._answer: float | None = None
+        self.iteration = 0
+        self.done = False
+
+    def stored(self) -> list:
+        return self.store.ratings(self.run, self.seed)
+
+    def ask(self, iteration, count, asked, outcome, points, marks) -> np.ndarray:
+        """The rating of query `count` (host side of the learner's callback): replayed from
+        the store if given before, else asked on the page; 0 when not `asked`."""
+        outcome = np.asarray(outcome)
+        self.iteration = int(iteration)
+        if not bool(asked):
+            return np.zeros((), outcome.dtype)
+        count, stored = int(count), self.stored()
+        if count < len(stored):
+            _, o, r = stored[count]
+            if o.shape != outcome.shape or not np.allclose(o, outcome, rtol=1e-4, atol=1e-4):
+                raise RatingError(
+                    f"stored rating {count} of run {self.run!r} was given to outcome {o.tolist()}, but the "
+                    f"run now asks about {outcome.tolist()}: the ratings belong to another version of the "
+                    f"run; rate into another --out folder")
+            return np.asarray(r, outcome.dtype)
+        if count > len(stored):
+            raise RatingError(f"query {count} of run {self.run!r} but only {len(stored)} ratings are "
+                              f"stored: the ratings file lost some; rate into another --out folder")
+        query = {"id": count, "iteration": self.iteration, "outcome": outcome.tolist(),
+                 "points": np.asarray(points).tolist(), "marks": np.asarray(marks).tolist()}
+        with self._cond:
+            self._pending, self._answer = query, None
+            answered = self._cond.wait_for(lambda: self._answer is not None, self.timeout_s)
+            self._pending = None
+            if not answered:
+                raise RaterTimeout(
+                    f"no rating of query {count} (iteration {self.iteration}) within {self.timeout_s:g} s; "
+                    f"the {count} ratings so far are stored in {self.store.path}")
+            return np.asarray(self._answer, outcome.dtype)
+
+    def pending(self) -> dict | None:
+        with self._cond:
+            return self._pending
+
+    def submit(self, query_id, rating) -> tuple[int, dict]:
+        """Store the rating of the pending query (commit, then acknowledge): (HTTP status, body)."""
+        try:
+            value = float(rating)
+        except (TypeError, ValueError):
+            return 400, {"error": f"rating {rating!r} is not a number; move the slider and submit again"}
+        if not math.isfinite(value) or not self.low <= value <= self.high:
+            return 400, {"error": f"rating {value:g} is outside the scale [{self.low:g}, {self.high:g}]"}
+        with self._cond:
+            n = len(self.stored())
+            if not isinstance(query_id, int) or query_id < n:
+                return 409, {"error": f"query {query_id!r} is already rated; {n} ratings are stored"}
+            if self._pending is None or self._pending["id"] != query_id:
+                return 409, {"error": f"query {query_id!r} is not the pending query; reload the page"}
+            try:
+                self.store.add(self.run, self.seed, self._pending["iteration"], self._pending["outcome"], value)
+            except RatingError as err:
+                return 400, {"error": str(err)}
+            self._answer, self._pending = value, None
+            self._cond.notify_all()
+        return 200, {"stored": query_id, "rating": value, "ratings": n + 1}
+
+
+def app(session: RatingSession, loopback_only: bool = True) -> Flask:
+    """The Flask app of the rating page."""
+    web = Flask(__name__)
+    page = resources.files("hireps_jax.arl").joinpath("rate.html").read_text(encoding="utf-8")
+
+    @web.before_request
+    def local_only():
+        if loopback_only:
+            if not _loopback(request.remote_addr or ""):
+                abort(403, f"this page serves this machine only (bound to loopback); request from "
+                           f"{request.remote_addr}")
+            if not _loopback(request.host.rsplit(":", 1)[0]):
+                abort(403, f"unexpected Host {request.host!r}; open the address `hireps rate` printed")
+
+    @web.get("/")
+    def index():
+        return page
+
+    @web.get("/api/query")
+    def query():
+        return jsonify(run=session.run, low=session.low, high=session.high, ratings=len(session.stored()),
+                       iteration=session.iteration, done=session.done, query=session.pending())
+
+    @web.post("/api/rate")
+    def rate():
+        body = request.get_json(silent=True)
+        if not isinstance(body, dict) or "id" not in body or "rating" not in body:
+            return jsonify(error='send JSON {"id": <query id>, "rating": <number>}'), 400
+        status, reply = session.submit(body["id"], body["rating"])
+        return jsonify(reply), status
+
+    return web
+
+
+class RatingServer:
+    """The page served from a background thread: `with RatingServer(session) as s: s.url`."""
+
+    def __init__(self, session: RatingSession, host: str = "127.0.0.1", port: int = 8765):
+        logging.getLogger("werkzeug").setLevel(logging.WARNING)  # not a line per poll
+        self.session = session
+        self._server = make_server(host, port, app(session, loopback_only=_loopback(host)), threaded=True)
+        self.url = f"http://{host if ':' not in host else f'[{host}]'}:{self._server.server_port}/"
+        self._thread = threading.Thread(target=self._server.serve_forever, name="rating-page", daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.session.done = True
+        self._server.shutdown()
+        self._thread.join()
+
+
+def ratings_path(out: Path) -> Path:
+    """Where a run folder keeps its ratings (never removed by --overwrite)."""
+    return Path(out) / "ratings.sqlite"
+
+
+def attach(groups: list, out: Path, host: str = "127.0.0.1", port: int = 8765,
+           variant: str | None = None) -> tuple[list, RatingServer]:
+    """The one point of a planned run (`variant` picks it from a config's variants) with
+    a person as its rater: the groups to execute and the (not yet started) page."""
+    from hireps_jax.experiment import sweep
+
+    labels = [p.label for g in groups for p in g.points]
+    if variant is not None:
+        if variant not in labels:
+            raise ValueError(f"--variant {variant!r} is not one of the config's variants {labels}")
+        groups = [dataclasses.replace(g, points=[p for p in g.points if p.label == variant])
+                  for g in groups if any(p.label == variant for p in g.points)]
+    elif len(labels) != 1:
+        raise ValueError(f"a person rates one run at a time; pick one of {labels} with --variant")
+    (group,) = groups
+    if group.cfg.setting != "arl":
+        raise ValueError(f'hireps rate needs setting = "arl"; the config has setting = "{group.cfg.setting}"')
+    r = group.cfg.arl
+    ident = json.dumps(sweep.identity(group, 1, 1), sort_keys=True)
+    run = f"{group.cfg.name}/{group.points[0].label}/{hashlib.sha256(ident.encode()).hexdigest()[:12]}"
+    session = RatingSession(RatingStore(ratings_path(out)), run, 0, r.rating_low, r.rating_high,
+                            r.rater_timeout_s)
+    group = dataclasses.replace(group, experiment=dataclasses.replace(group.experiment, ask=session.ask))
+    return [group], RatingServer(session, host, port)
