@@ -330,3 +330,63 @@ def test_ratings_are_committed_before_they_are_acknowledged_and_rebuild_the_gp(t
         with pytest.raises(RatingError, match="not a finite number"):
             again.add("run", 0, 5, [1.0, 2.0], float("inf"))
         assert len(again.ratings("run")) == 3
+
+
+class Bowl:
+    """ω in [-2, 2]², outcome = ω, R = 1000 - 100 ‖ω - ω_goal‖² (911 at ω = 0)."""
+
+    name = "bowl"
+    context_dim = 0
+    action_dim = 2
+
+    def init(self, key):
+        return ()
+
+    def clip(self, a):
+        return jnp.clip(a, -2.0, 2.0)
+
+    def outcome(self, context, action):
+        return action
+
+    def outcome_reward(self, o):
+        return 1000.0 - 100.0 * jnp.sum((o - jnp.array([0.8, -0.5], o.dtype)) ** 2)
+
+
+def test_bo_direct_rates_every_iteration_and_finds_the_optimum_of_a_bowl():
+    from hireps_jax.arl.bo_direct import BoDirect, BoDirectExperiment
+    from hireps_jax.experiment.runner import run
+
+    bo = BoDirect(A.Acquisition("ei"), action_dim=2, init_mean=(0.0, 0.0), capacity=30, candidates=20)
+    m, _ = run(BoDirectExperiment(Bowl(), bo, 1, rater_sd=5.0), np.arange(4), {"init_std": 0.3}, 30)
+    np.testing.assert_array_equal(np.asarray(m["queries"])[0], np.tile(np.arange(1, 31), (4, 1)))
+    best = np.asarray(m["reward_eval"])[0]
+    assert best[:, 0] == pytest.approx(911.0, abs=1e-3)  # the first rated ω is the initial mean
+    assert (best[:, -1] > 985.0).all(), best[:, -1]
+    contextual = type("ContextualBowl", (Bowl,), {"context_dim": 1})()
+    with pytest.raises(ValueError, match="without contexts"):
+        BoDirectExperiment(contextual, bo, 1)
+
+
+def test_bo_direct_variant_runs_in_the_engine_with_one_rating_per_iteration():
+    from hireps_jax.experiment import build, config
+    from hireps_jax.experiment.runner import run
+
+    cfg = config.variants(arl_config())["BO-direct"]
+    exp = build.experiment(cfg)
+    m, _ = run(exp, np.arange(2), build.hyperparameters(cfg, exp.learner), cfg.iterations)
+    assert cfg.iterations == 50
+    np.testing.assert_array_equal(np.asarray(m["queries"])[0, :, -1], [50, 50])
+    assert np.isfinite(np.asarray(m["reward_eval"])).all()
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"algorithm.name": "bo-direct"}, "no policy learner whose weights EPD"),
+    ({"algorithm.name": "bo-direct", "arl.acquisition": "ei", "arl.rater": "person"}, "programmed expert only"),
+])
+def test_bad_bo_direct_configs_name_the_field(over, match):
+    from hireps_jax.experiment import config
+
+    with pytest.raises(config.ConfigError, match=match):
+        arl_config(**over)
+    with pytest.raises(config.ConfigError, match="needs setting = \"arl\""):
+        config.load("configs/puddle.toml", {"algorithm.name": "bo-direct"})

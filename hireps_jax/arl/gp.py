@@ -42,6 +42,7 @@ JITTER = 1e-6  # added to the diagonal, relative to θ0²
 LOG_LENGTH = (math.log(1e-2), math.log(1e2))
 LOG_SIGNAL = (math.log(1e-2), math.log(1e2))
 LOG_NOISE = (math.log(1e-6), math.log(1e1))
+LINESEARCH_STEPS = 8  # per L-BFGS step: bounds the cost of a fit (a zoom search can run long)
 
 
 class GPData(NamedTuple):
@@ -99,8 +100,10 @@ def latest(data: GPData, m: int) -> GPData:
 def kernel(params: GPParams, a, b):
     """k(a_i, b_j) [n, m] of the squared-exponential kernel (ARD if several lengths)."""
     ls = jnp.exp(params.log_lengths)
-    d2 = jnp.sum(((a[:, None, :] - b[None, :, :]) / ls) ** 2, axis=-1)
-    return jnp.exp(2.0 * params.log_signal) * jnp.exp(-0.5 * d2)
+    a, b = a / ls, b / ls
+    # ‖a - b‖² by a matrix product: no [n, m, d] difference array (slow on the CPU)
+    d2 = jnp.sum(a * a, -1)[:, None] + jnp.sum(b * b, -1)[None, :] - 2.0 * a @ b.T
+    return jnp.exp(2.0 * params.log_signal) * jnp.exp(-0.5 * jnp.maximum(d2, 0.0))
 
 
 def _gram(params: GPParams, data: GPData):
@@ -198,7 +201,7 @@ def fit(key, data: GPData, ard: bool = False, mean: str = "constant", restarts: 
     def loss(v):
         return -log_marginal_likelihood(unpack(v), z)
 
-    opt = optax.lbfgs()
+    opt = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=LINESEARCH_STEPS))
     value_and_grad = optax.value_and_grad_from_state(loss)
 
     def run(v0):

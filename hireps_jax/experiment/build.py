@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from hireps_jax import features, registry
 from hireps_jax.arl.acquisition import Acquisition
+from hireps_jax.arl.bo_direct import BoDirect, BoDirectExperiment
 from hireps_jax.arl.epd import EPD
 from hireps_jax.arl.runner import ArlExperiment, RewardModel
 from hireps_jax.experiment.config import ExperimentConfig
@@ -102,6 +103,22 @@ def reward_model(cfg: ExperimentConfig, task) -> RewardModel:
     )
 
 
+def bo_direct(cfg: ExperimentConfig, task) -> BoDirect:
+    """BO on the policy parameters (§4.5.3): a GP over ω, one rating per iteration."""
+    r, a = cfg.arl, cfg.algorithm
+    return BoDirect(
+        acquisition=Acquisition(r.acquisition, xi=r.xi, max_queries=1),
+        action_dim=task.action_dim,
+        init_mean=tuple(a.init_mean) if a.init_mean is not None else _box_centre(task),
+        capacity=cfg.iterations,
+        candidates=cfg.samples_per_iteration,
+        restarts=r.restarts,
+        fit_window=min(r.fit_window, cfg.iterations),
+        mean=r.gp_mean,
+        min_ratings=r.min_ratings,
+    )
+
+
 def _tabular(cfg: ExperimentConfig, task) -> tabular_rl.TabularOptionRL:
     """Tabular activation and terminations, state-independent multinomial sub-policies
     (§3.5.2); `samples_per_iteration` episodes per iteration."""
@@ -165,6 +182,8 @@ _RUNNERS = {
 
 def experiment(cfg: ExperimentConfig):
     task = registry.make(cfg.task.name, **cfg.task.params)
+    if cfg.setting == "arl" and cfg.algorithm.name == "bo-direct":
+        return BoDirectExperiment(task, bo_direct(cfg, task), cfg.eval_contexts, cfg.arl.rater_sd)
     if cfg.setting == "arl":
         return ArlExperiment(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts,
                              reward_model(cfg, task))

@@ -58,7 +58,7 @@ class _AddedWhenSet(_Strict):
 
 
 class AlgorithmConfig(_AddedWhenSet):
-    name: Literal["hireps", "reps", "cma_es", "xnes", "snes", "pibb"] = "hireps"
+    name: Literal["hireps", "reps", "cma_es", "xnes", "snes", "pibb", "bo-direct"] = "hireps"
     options: int = Field(1, ge=1, description="number of sub-policies O")
     entropy: Literal["relative", "absolute", "off"] = "relative"
     assignment: Literal["soft", "hard"] = "soft"
@@ -350,8 +350,19 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
             problems.append(f"algorithm.{key} is read only by setting = \"options\"; remove it")
     if cfg.setting not in ("episodic", "arl") and not step_based:
         problems.append(f"task {cfg.task.name!r} is episodic; setting must be \"episodic\"")
-    if cfg.setting != "episodic" and a.name not in ("hireps", "reps"):
-        problems.append(f"setting = {cfg.setting!r} needs algorithm.name = \"hireps\" or \"reps\"")
+    if cfg.setting == "arl" and a.name == "bo-direct":
+        if cfg.arl is not None and cfg.arl.acquisition == "epd":
+            problems.append("algorithm.name = \"bo-direct\" has no policy learner whose weights EPD could "
+                            "compare; set arl.acquisition to pi, ei, ucb or hedge")
+        if cfg.arl is not None and cfg.arl.rater != "programmed":
+            problems.append("algorithm.name = \"bo-direct\" runs with the programmed expert only "
+                            "(arl.rater = \"programmed\")")
+    elif cfg.setting != "episodic" and a.name not in ("hireps", "reps"):
+        problems.append(f"setting = {cfg.setting!r} needs algorithm.name = \"hireps\" or \"reps\""
+                        + (" (or \"bo-direct\")" if cfg.setting == "arl" else ""))
+    elif a.name == "bo-direct":
+        problems.append("algorithm.name = \"bo-direct\" is the active-reward-learning baseline: it needs "
+                        "setting = \"arl\" and an [arl] table")
     if cfg.setting == "infinite" and a.min_samples_per_option:
         problems.append("algorithm.min_samples_per_option must be 0 for setting = \"infinite\"")
     if a.min_options > a.options:
