@@ -1,0 +1,49 @@
+"""Table of an active-reward-learning run folder (default results/arl_fivelink): per
+variant, the true reward of the mean policy and the ratings asked so far: the mean over
+seeds and its 95 % interval (Student t), at given iterations.
+
+    .venv/bin/python scripts/summarise_arl.py
+    .venv/bin/python scripts/summarise_arl.py runs/arl --at 10 50 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hireps_jax.experiment import store  # noqa: E402
+
+
+def ci(x: np.ndarray) -> str:
+    h = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
+    return f"{x.mean():7.1f} [{x.mean() - h:6.1f}, {x.mean() + h:6.1f}]"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", nargs="?", type=Path, default=ROOT / "results" / "arl_fivelink")
+    ap.add_argument("--at", type=int, nargs="+", default=[20, 50, 100], help="iterations (1-based)")
+    args = ap.parse_args(argv)
+    rec = store.load_run_record(args.run)
+    dev = rec["device"]
+    print(f"{args.run}: {rec['seeds']} seeds, {dev['platform']} {dev['kind']}, host {rec['host']['cpu']}, "
+          f"recorded commit {rec['commit']}, jax {rec['versions']['jax']}, {rec['wall_time_s']:.0f} s")
+    print(f"{'variant':10s} {'iteration':>9s} {'reward of the mean policy':>31s} {'ratings so far':>30s}")
+    for g in rec["groups"]:
+        m = store.read_npz(args.run / g["dir"] / "metrics.npz")
+        for p, point in enumerate(g["points"]):
+            r, q = np.asarray(m["reward_eval"][p]), np.asarray(m["queries"][p])
+            for t in args.at:
+                if t <= r.shape[1]:
+                    print(f"{point['label']:10s} {t:9d} {ci(r[:, t - 1]):>31s} {ci(q[:, t - 1]):>30s}")
+
+
+if __name__ == "__main__":
+    main()
