@@ -13,17 +13,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hireps_jax.experiment import store  # noqa: E402
+from hireps_jax.experiment.verdicts import mean_diff  # noqa: E402
 
 
 def ci(x: np.ndarray) -> str:
-    h = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
-    return f"{x.mean():7.1f} [{x.mean() - h:6.1f}, {x.mean() + h:6.1f}]"
+    e = mean_diff(x)
+    return f"{e.value:7.1f} [{e.lo:6.1f}, {e.hi:6.1f}]"
 
 
 def main(argv=None):

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from hireps_jax.arl import acquisition as A
 from hireps_jax.arl import gp
-from hireps_jax.experiment.runner import first_nonfinite, scan_iterations
+from hireps_jax.experiment.runner import Carry, first_nonfinite, init_carry, scan_iterations
 
 
 class BoState(NamedTuple):
@@ -35,12 +35,6 @@ class BoState(NamedTuple):
     params: gp.GPParams
     gains: jax.Array  # GP-Hedge
     best: jax.Array  # ω*
-
-
-class BoCarry(NamedTuple):
-    learner: BoState
-    task: object
-    key: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,10 +82,8 @@ class BoDirectExperiment:
             raise ValueError("algorithm.name = \"bo-direct\" optimises one ω: it needs a task without "
                              f"contexts; {type(self.task).__name__} has context_dim {self.task.context_dim}")
 
-    def init(self, seed, hp) -> BoCarry:
-        key = jax.random.PRNGKey(seed)
-        k_task, k_learner = jax.random.split(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
-        return BoCarry(self.learner.init(k_learner, hp), self.task.init(k_task), key)
+    def init(self, seed, hp) -> Carry:
+        return init_carry(self.task, self.learner, seed, hp)
 
     def chunk(self, carry, hp, start, end, length: int):
         return scan_iterations(self, carry, hp, start, end, length)
@@ -100,7 +92,7 @@ class BoDirectExperiment:
         task = self.task
         return task.outcome_reward(task.outcome(jnp.zeros(0, w.dtype), task.clip(w)))
 
-    def iteration(self, carry: BoCarry, hp, t):
+    def iteration(self, carry: Carry, hp, t):
         bo, task = self.learner, self.task
         s = carry.learner
         k_cand, k_sel, k_rate, k_fit = jax.random.split(jax.random.fold_in(carry.key, t), 4)
@@ -115,29 +107,20 @@ class BoDirectExperiment:
         true = self._true(w)
         rating = true + self.rater_sd * jax.random.normal(k_rate, (), true.dtype)
         data = gp.add(s.data, w, rating)
-        n = jnp.sum(data.mask)
         mu_w, _ = gp.predict(gp.condition(s.params, data), w[None], noise=False)
         gains = s.gains.at[j].add(mu_w[0] / jnp.exp(s.params.log_signal))
-        centred = jnp.sum(jnp.where(data.mask, data.y, 0.0)) / n
-        kept = s.params._replace(mean=jnp.where(n >= bo.min_ratings, s.params.mean, centred))
-        params = jax.lax.cond(
-            n >= bo.min_ratings,
-            lambda: gp.fit(k_fit, gp.latest(data, bo.fit_window), False, bo.mean, bo.restarts, bo.fit_steps,
-                           kept),
-            lambda: kept)
+        params = gp.refit(k_fit, data, s.params, bo.min_ratings, bo.fit_window, False, bo.mean, bo.restarts,
+                          bo.fit_steps)
         post = gp.condition(params, data)
         mu, _ = gp.predict(post, data.x, noise=False)
         best = data.x[jnp.argmax(jnp.where(data.mask, mu, -jnp.inf))]
         metrics = {
             "reward": true,
             "reward_eval": self._true(best),
-            "queries": n.astype(jnp.float32),
+            "queries": jnp.sum(data.mask).astype(jnp.float32),
             "queries_iteration": jnp.float32(1.0),
             "model_error": jnp.abs(predicted[0] - true),  # at the queried ω, before its rating
-            "gp_noise_sd": jnp.sqrt(params.noise),
-            "gp_signal": jnp.exp(params.log_signal),
-            "gp_length": jnp.mean(jnp.exp(params.log_lengths)),
-            "gp_mean": params.mean,
+            **gp.summary(params),
             "bad_reward": first_nonfinite(mu),
         }
         return carry._replace(learner=BoState(data, params, gains, best)), metrics

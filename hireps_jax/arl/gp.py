@@ -237,3 +237,23 @@ def fit(key, data: GPData, ard: bool = False, mean: str = "constant", restarts: 
         log_noise=p.log_noise + 2.0 * jnp.log(ys),
         mean=centre + ys * p.mean,
     )
+
+
+def refit(key, data: GPData, params: GPParams, min_ratings: int, window: int, ard: bool = False,
+          mean: str = "constant", restarts: int | None = None, steps: int = 30, new=True) -> GPParams:
+    """Hyperparameters after new ratings (Table 4.1, step 3): `fit` to the latest `window`
+    ratings from `params` once `min_ratings` are in (and `new` ratings came); until then
+    `params` with the mean rating as m (a zero mean under ratings near 1000 would make a
+    rated outcome the maximiser of every acquisition function)."""
+    n = jnp.sum(data.mask)
+    centred = jnp.sum(jnp.where(data.mask, data.y, 0.0)) / jnp.maximum(n, 1)
+    kept = params._replace(mean=jnp.where(n >= min_ratings, params.mean, centred))
+    return jax.lax.cond(new & (n >= min_ratings),
+                        lambda: fit(key, latest(data, window), ard, mean, restarts, steps, kept),
+                        lambda: kept)
+
+
+def summary(params: GPParams) -> dict:
+    """The hyperparameters as metrics: √β, θ0, mean θ1, m."""
+    return {"gp_noise_sd": jnp.sqrt(params.noise), "gp_signal": jnp.exp(params.log_signal),
+            "gp_length": jnp.mean(jnp.exp(params.log_lengths)), "gp_mean": params.mean}

@@ -165,15 +165,8 @@ class ArlExperiment:
         rater = self._rater if self.ask is None else functools.partial(self._person, rl.executed, t)
         out = A.query_loop(k_query, select, rl.params, rl.data, cands, rater,
                            model.selector.max_queries, rl.gains)
-        rated_n = jnp.sum(out.data.mask)
-        refit = (out.queries > 0) & (rated_n >= model.min_ratings)
-        # before the first fit: the initial θ with the mean of the ratings so far as m
-        centred = jnp.sum(jnp.where(out.data.mask, out.data.y, 0.0)) / jnp.maximum(rated_n, 1)
-        kept = rl.params._replace(mean=jnp.where(rated_n >= model.min_ratings, rl.params.mean, centred))
-        params = jax.lax.cond(
-            refit, lambda: gp.fit(k_fit, gp.latest(out.data, model.fit_window), model.ard, model.mean, model.restarts, model.fit_steps,
-                                  kept),
-            lambda: kept)
+        params = gp.refit(k_fit, out.data, rl.params, model.min_ratings, model.fit_window, model.ard,
+                          model.mean, model.restarts, model.fit_steps, new=out.queries > 0)
         rl = rl._replace(rated=out.rated, data=out.data, params=params, gains=out.gains,
                          queries=rl.queries + out.queries)
         post = gp.condition(params, out.data)
@@ -189,10 +182,7 @@ class ArlExperiment:
             "queries": rl.queries.astype(jnp.float32),
             "queries_iteration": out.queries.astype(jnp.float32),
             "model_error": jnp.sqrt(jnp.mean((mu - true) ** 2)),
-            "gp_noise_sd": jnp.sqrt(params.noise),
-            "gp_signal": jnp.exp(params.log_signal),
-            "gp_length": jnp.mean(jnp.exp(params.log_lengths)),
-            "gp_mean": params.mean,
+            **gp.summary(params),
             "gp_full": jnp.all(out.data.mask),  # capacity reached: no more ratings are asked
             "bad_reward": first_nonfinite(mu),
             **info,
