@@ -358,6 +358,9 @@ def test_bo_direct_rates_every_iteration_and_finds_the_optimum_of_a_bowl():
 
     bo = BoDirect(A.Acquisition("ei"), action_dim=2, init_mean=(0.0, 0.0), capacity=30, candidates=20)
     m, _ = run(BoDirectExperiment(Bowl(), bo, 1, rater_sd=5.0), np.arange(4), {"init_std": 0.3}, 30)
+    alone, _ = run(BoDirectExperiment(Bowl(), bo, 1, rater_sd=5.0), np.arange(2, 3), {"init_std": 0.3}, 30)
+    for k in ("reward_eval", "reward", "gp_noise_sd"):  # a seed does not depend on its batch
+        np.testing.assert_array_equal(np.asarray(m[k])[:, 2], np.asarray(alone[k])[:, 0])
     np.testing.assert_array_equal(np.asarray(m["queries"])[0], np.tile(np.arange(1, 31), (4, 1)))
     best = np.asarray(m["reward_eval"])[0]
     assert best[:, 0] == pytest.approx(911.0, abs=1e-3)  # the first rated ω is the initial mean
