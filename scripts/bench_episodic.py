@@ -24,6 +24,14 @@ all seeds (repeated likewise); BLAS single-threaded (OPENBLAS_NUM_THREADS = 1
 unless set: threaded OpenBLAS made each tiny scipy call several times slower on a
 busy 2-core machine). Ratio = JAX / NumPy throughput.
 
+`--breakdown` times the stages of one learning iteration of all seeds in one
+vmapped block (jit of each stage alone, from the state after three iterations):
+sampling (`ask`), E-step and dual (`weights`), its dual solve alone, the M-step
+(`fit`), the whole iteration, and the whole `run` call, each times the number
+of iterations, beside the NumPy reference's time divided by the target ratio
+(item 7: 50x for REPS, 20x for HiREPS): a stage above that budget alone rules
+the target out with this engine on this machine.
+
 `--xla-ab` reruns the JAX side in one subprocess per XLA setting (the package's
 flags with YNNPACK fusions on and off; XLA_FLAGS must be set before jax starts)
 and prints the throughput ratio; hireps_jax/_xla.py records the outcome.
@@ -31,6 +39,7 @@ and prints the throughput ratio; hireps_jax/_xla.py records the outcome.
     .venv/bin/python scripts/bench_episodic.py --quick            # small subset
     .venv/bin/python scripts/bench_episodic.py                    # full grid
     .venv/bin/python scripts/bench_episodic.py --seeds 100 --blocks 1,4,16,all --solvers optax,newton
+    .venv/bin/python scripts/bench_episodic.py --breakdown --options 1,20 --dims 10,50 --samples 10,50
     .venv/bin/python scripts/bench_episodic.py --xla-ab --options 1 --dims 10 --samples 50 --seeds 100
     .venv/bin/python scripts/bench_episodic.py --device-report    # puddle world, 1k/10k seeds
 """
@@ -60,6 +69,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import hireps_jax  # noqa: E402,F401  (sets the XLA flags before jax starts)
 from hireps_jax.experiment import store  # noqa: E402
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy_hireps  # noqa: E402
 import scipy  # noqa: E402
@@ -330,6 +340,73 @@ def device_report(seeds_list, iterations, out: Path) -> list:
     return rows
 
 
+TARGETS = {1: 50.0, 20: 20.0}  # item 7: REPS >= 50x, HiREPS with 20 options >= 20x
+
+
+def breakdown(options, dims, samples, seeds: int, iterations: int, solver: str, out: Path) -> list:
+    """Seconds per `iterations` iterations of each stage of the learning iteration,
+    all `seeds` in one vmapped block, against the NumPy reference's time / target."""
+    rows = []
+    record = dict(meta=meta("breakdown"), iterations=iterations, seeds=seeds, solver=solver,
+                  xla_flags=os.environ.get("XLA_FLAGS", ""), results=rows)
+    for o, d, n in itertools.product(options, dims, samples):
+        task = registry.make("quadratic", action_dim=d)
+        learner = make_learner(o, d, n, solver)
+        hp = jax_hp(learner, o)
+        exp = Experiment(task, learner, n)
+        hpj = {k: jnp.full((seeds,), v, jnp.float32) for k, v in hp.items()}
+        carry = jax.vmap(exp.init)(jnp.arange(seeds), hpj)
+        step = jax.jit(jax.vmap(lambda c, h: exp.iteration(c, h, 0)[0]))
+        for _ in range(3):
+            carry = step(carry, hpj)
+        st, ctx = carry.learner, jnp.zeros((seeds, n, task.context_dim))
+        keys = jax.random.split(jax.random.PRNGKey(1), seeds)
+        w = jax.vmap(lambda s, h: learner.weights(s.policy, s.buffer, h)[0])(st, hpj)
+
+        def problem(s, h):  # the dual instance `weights` solves
+            log_resp, valid = learner._responsibilities(s.policy, s.buffer)
+            kappa = learner._kappa(h["kappa"], log_resp, valid, s.buffer.valid)
+            phi = jax.vmap(learner.value_features)(s.buffer.contexts)
+            return dual.DualProblem(s.buffer.rewards, log_resp, valid, phi, s.buffer.valid,
+                                    h["epsilon"], kappa)
+
+        stages = {
+            "ask (sampling)": (lambda s, k, c, h: learner.ask(k, s, c, h), (st, keys, ctx, hpj)),
+            "weights (E-step + dual)": (lambda s, h: learner.weights(s.policy, s.buffer, h),
+                                        (st, hpj)),
+            "  dual.solve alone": (lambda p: dual.solve(p, learner.solver, learner.solver_maxiter,
+                                                        learner.solver_tol,
+                                                        learner.entropy != "off"),
+                                   (jax.vmap(problem)(st, hpj),)),
+            "fit (M-step)": (lambda s, w: learner.fit(s.policy, s.buffer, w), (st, w)),
+            "iteration (all of it)": (lambda c, h: exp.iteration(c, h, 3), (carry, hpj)),
+        }
+        times = {}
+        for name, (fn, args) in stages.items():
+            f = jax.jit(jax.vmap(fn))
+            _timed(f, args)  # compile
+            times[name] = _repeat(lambda f=f, args=args: (_timed(f, args), None), most=7)[0] * iterations
+        times["run (whole call)"] = time_jax(task, learner, n, seeds, iterations, hp,
+                                             (seeds,))["blocks"][0]["seconds"]
+        ref = _repeat(lambda: (lambda r: (r["seconds"], r))(time_numpy(learner, hp, task, n, seeds,
+                                                                       iterations)))[1]
+        budget = ref["seconds"] / TARGETS.get(o, 20.0)
+        rows.append(dict(options=o, action_dim=d, samples=n, seconds=times,
+                         numpy_seconds=ref["seconds"], target=TARGETS.get(o, 20.0), budget=budget))
+        store.write_json(out, record)
+        print(f"\nO={o} D={d} N={n}, {seeds} seeds in one block, {iterations} iterations: NumPy "
+              f"{ref['seconds']:.3f} s, budget for {TARGETS.get(o, 20.0):.0f}x {budget * 1e3:.1f} ms")
+        for name, sec in times.items():
+            print(f"  {name:26s} {sec * 1e3:9.1f} ms  {sec / budget:6.2f}x the budget")
+    return rows
+
+
+def _timed(f, args) -> float:
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    return time.perf_counter() - t0
+
+
 def _ints(text: str) -> tuple[int, ...]:
     return tuple(int(x) for x in text.split(",") if x)
 
@@ -354,6 +431,9 @@ def main(argv=None):
                     help=f"dual minimisers of the JAX learner, comma list of "
                          f"{','.join(sorted(dual.SOLVERS))} (default {SOLVER})")
     ap.add_argument("--jax-only", action="store_true", help="skip the NumPy reference")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="time each stage of an iteration (one block of all seeds) against the "
+                         "target's budget")
     ap.add_argument("--xla-ab", action="store_true",
                     help="rerun (JAX only) with YNNPACK fusions on and off, print the ratios")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_episodic.json")
@@ -364,6 +444,10 @@ def main(argv=None):
             i = rest.index("--out")
             del rest[i : i + 2]
         xla_ab(rest, args.out)
+    elif args.breakdown:
+        breakdown(args.options or OPTIONS, args.dims or (10,), args.samples or (10,),
+                  (args.seeds or (100,))[0], args.iterations or ITERATIONS, args.solvers.split(",")[0],
+                  args.out)
     elif args.device_report:
         device_report(args.seeds or (1000, 10000), args.iterations or ITERATIONS, args.out)
     else:

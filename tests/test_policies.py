@@ -249,6 +249,33 @@ def test_inactive_options_are_never_sampled(hpolicy):
     np.testing.assert_allclose(freq, gate, atol=4 * 0.5 / np.sqrt(n))
 
 
+@pytest.mark.parametrize("o", [1, 3])
+def test_sampled_action_is_mean_plus_cholesky_noise(o):
+    """a_i = μ_o + F_o s_i + L_o z_i with L_o L_oᵀ = Σ_o and z_i the standard-normal
+    draw of the action key, for every option count (one option takes a path
+    without per-sample gathers)."""
+    rng = np.random.default_rng(11)
+    da, ds, n = 3, 2, 40
+    pol = HierarchicalPolicy(o, da, ds, F.Concat((F.Constant(), F.Linear())))
+    params = PolicyParams(
+        gating=jnp.asarray(rng.standard_normal((o, 3)), jnp.float32),
+        mean=jnp.asarray(rng.standard_normal((o, da)), jnp.float32),
+        gain=jnp.asarray(rng.standard_normal((o, da, ds)), jnp.float32),
+        cov=jnp.asarray(np.stack([random_spd(rng, da) for _ in range(o)]), jnp.float32),
+        active=jnp.ones((o,), bool),
+    )
+    s = rng.uniform(-1, 1, (n, ds))
+    key = jax.random.PRNGKey(3)
+    actions, options = jit0(pol.sample)(key, params, jnp.asarray(s, jnp.float32))
+    z = np.asarray(jax.random.normal(jax.random.split(key)[1], (n, da)), np.float64)
+    p = jax.tree.map(lambda x: np.asarray(x, np.float64), params)
+    chol = np.linalg.cholesky(p.cov)
+    opt = np.asarray(options)
+    expect = p.mean[opt] + np.einsum("nij,nj->ni", p.gain[opt], s) + np.einsum("nij,nj->ni", chol[opt], z)
+    np.testing.assert_allclose(np.asarray(actions), expect, atol=2e-5)  # float32
+    assert o > 1 or np.all(opt == 0)
+
+
 # --- features -----------------------------------------------------------------------------------
 
 

@@ -156,6 +156,7 @@ class BatchedRun:
         )
         self._executables: dict = {}
         self._spec_cache: dict = {}
+        self._working: dict = {}
 
     def _specs(self, device):
         """Abstract (seeds, hp, carry) of one block on `device` (init traced once)."""
@@ -448,11 +449,17 @@ def _run_chunk(batched, blocks, carries, t, end, length, bar):
     return [o[0] for o in outs], metrics
 
 
+POLL_FIRST, POLL_MOST = 1e-4, 0.02  # seconds between readiness checks: doubling up to the most
+
+
 def _wait(tree, bar, advance):
-    """Block until `tree` is computed, polling so that Ctrl-C is not held up."""
+    """Block until `tree` is computed, polling so that Ctrl-C is not held up; the
+    interval starts short and doubles, so a short call is not rounded up to POLL_MOST."""
+    pause = POLL_FIRST
     for leaf in jax.tree.leaves(tree):
         while not leaf.is_ready():
-            time.sleep(0.02)
+            time.sleep(pause)
+            pause = min(2 * pause, POLL_MOST)
     if bar is not None:
         bar.update(advance)
 

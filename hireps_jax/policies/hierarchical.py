@@ -105,6 +105,9 @@ class HierarchicalPolicy:
         chol = jnp.linalg.cholesky(params.cov)  # once per option, not per sample
         noise = jax.random.normal(k_a, (n, self.action_dim))
         inputs = self.policy_inputs(contexts)
+        if self.n_options == 1:  # one option: plain matrix products, no per-sample gathers
+            means = params.mean[0] + inputs @ params.gain[0].T
+            return means + noise @ chol[0].T, options
         means = params.mean[options] + jnp.einsum("nij,nj->ni", params.gain[options], inputs)
         actions = means + jnp.einsum("nij,nj->ni", chol[options], noise)
         return actions, options
