@@ -22,6 +22,7 @@ import concurrent.futures
 import dataclasses
 import functools
 import sys
+import threading
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -195,13 +196,14 @@ class BatchedRun:
 
     def working_bytes(self, length: int) -> int:
         """XLA's estimate of the memory one chunk call of one block needs beyond its
-        input carry: temporaries and the metrics it returns."""
-        exe = self.executable("chunk", jax.local_devices()[0], length)
-        mem = exe.memory_analysis()
-        if mem is None:
-            return 0
-        carry = self.carry_bytes()
-        return int(mem.temp_size_in_bytes + max(0, mem.output_size_in_bytes - carry))
+        input carry: temporaries and the metrics it returns (asked once per length:
+        the analysis costs as much as a short run)."""
+        if length not in self._working:
+            exe = self.executable("chunk", jax.local_devices()[0], length)
+            mem = exe.memory_analysis()
+            self._working[length] = 0 if mem is None else int(
+                mem.temp_size_in_bytes + max(0, mem.output_size_in_bytes - self.carry_bytes()))
+        return self._working[length]
 
     def init(self, seeds, hp, device) -> Carry:
         """The initial carry of one block; seeds (W,) and hp {k: (W,)} on `device`."""
@@ -449,17 +451,24 @@ def _run_chunk(batched, blocks, carries, t, end, length, bar):
     return [o[0] for o in outs], metrics
 
 
-POLL_FIRST, POLL_MOST = 1e-4, 0.02  # seconds between readiness checks: doubling up to the most
+POLL = 0.02  # seconds between checks for Ctrl-C while a block call runs
 
 
 def _wait(tree, bar, advance):
-    """Block until `tree` is computed, polling so that Ctrl-C is not held up; the
-    interval starts short and doubles, so a short call is not rounded up to POLL_MOST."""
-    pause = POLL_FIRST
-    for leaf in jax.tree.leaves(tree):
-        while not leaf.is_ready():
-            time.sleep(pause)
-            pause = min(2 * pause, POLL_MOST)
+    """Block until `tree` is computed: a helper thread blocks on the arrays, and the
+    main thread waits on its event, which returns the moment the call is done (no
+    polling delay) and lets Ctrl-C through every POLL seconds."""
+    done = threading.Event()
+
+    def block():
+        try:
+            jax.block_until_ready(tree)
+        finally:  # a failed call raises again where its arrays are read
+            done.set()
+
+    threading.Thread(target=block, daemon=True).start()
+    while not done.wait(POLL):
+        pass
     if bar is not None:
         bar.update(advance)
 
