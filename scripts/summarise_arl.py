@@ -1,9 +1,12 @@
 """Table of an active-reward-learning run folder (default results/arl_fivelink): per
 variant, the true reward of the mean policy and the ratings asked so far: the mean over
-seeds and its 95 % interval (Student t), at given iterations.
+seeds and its 95 % interval (Student t), at given iterations. A run without a reward
+model (setting episodic, e.g. configs/fivelink_reps.toml: every sample rated) counts
+samples_per_iteration ratings per iteration.
 
     .venv/bin/python scripts/summarise_arl.py
     .venv/bin/python scripts/summarise_arl.py runs/arl --at 10 50 100
+    .venv/bin/python scripts/summarise_arl.py runs/fivelink_reps_sweep
 """
 
 from __future__ import annotations
@@ -35,14 +38,18 @@ def main(argv=None):
     dev = rec["device"]
     print(f"{args.run}: {rec['seeds']} seeds, {dev['platform']} {dev['kind']}, host {rec['host']['cpu']}, "
           f"recorded commit {rec['commit']}, jax {rec['versions']['jax']}, {rec['wall_time_s']:.0f} s")
-    print(f"{'variant':10s} {'iteration':>9s} {'reward of the mean policy':>31s} {'ratings so far':>30s}")
+    width = max([10] + [len(p["label"]) for g in rec["groups"] for p in g["points"]])
+    print(f"{'variant':{width}s} {'iteration':>9s} {'reward of the mean policy':>31s} {'ratings so far':>30s}")
     for g in rec["groups"]:
         m = store.read_npz(args.run / g["dir"] / "metrics.npz")
+        per_iteration = g["identity"]["config"]["samples_per_iteration"]
         for p, point in enumerate(g["points"]):
-            r, q = np.asarray(m["reward_eval"][p]), np.asarray(m["queries"][p])
+            r = np.asarray(m["reward_eval"][p])
+            q = (np.asarray(m["queries"][p]) if "queries" in m
+                 else np.cumsum(np.full(r.shape, float(per_iteration)), axis=1))
             for t in args.at:
                 if t <= r.shape[1]:
-                    print(f"{point['label']:10s} {t:9d} {ci(r[:, t - 1]):>31s} {ci(q[:, t - 1]):>30s}")
+                    print(f"{point['label']:{width}s} {t:9d} {ci(r[:, t - 1]):>31s} {ci(q[:, t - 1]):>30s}")
 
 
 if __name__ == "__main__":
