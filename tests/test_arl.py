@@ -393,3 +393,44 @@ def test_bad_bo_direct_configs_name_the_field(over, match):
         arl_config(**over)
     with pytest.raises(config.ConfigError, match="needs setting = \"arl\""):
         config.load("configs/puddle.toml", {"algorithm.name": "bo-direct"})
+
+
+def test_jittered_cholesky_escalates_and_its_gradient_is_the_cholesky_adjoint():
+    """Where the first jitter factorises, the factor and its gradient equal
+    jnp.linalg.cholesky's (float64); an indefinite matrix gets the smallest jitter of
+    the escalation that factorises it; one that none fixes comes back non-finite."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(0)
+        x = rng.standard_normal((6, 6))
+        a = jnp.asarray(x @ x.T + 6 * np.eye(6))
+        g = jnp.asarray(rng.standard_normal((6, 6)))
+        eye = jnp.eye(6)
+        ref = lambda m: jnp.sum(g * jnp.linalg.cholesky(m + gp.JITTER * eye))  # noqa: E731
+        ours = lambda m: jnp.sum(g * gp.jittered_cholesky(m, jnp.ones(6)))  # noqa: E731
+        np.testing.assert_allclose(ours(a), ref(a), rtol=1e-12)
+        np.testing.assert_allclose(jax.grad(ours)(a), jax.grad(ref)(a), atol=1e-12)
+        d = rng.standard_normal((6, 6))
+        d = jnp.asarray(d + d.T)
+        fd = (ours(a + 1e-6 * d) - ours(a - 1e-6 * d)) / 2e-6
+        np.testing.assert_allclose(jnp.sum(jax.grad(ours)(a) * d), fd, rtol=1e-6)
+        v = rng.standard_normal((6, 1))
+        indefinite = jnp.asarray(v @ v.T - 1e-3 * np.eye(6))  # least eigenvalue -1e-3
+        c, k = gp._escalate(indefinite, jnp.ones(6))
+        assert int(k) == 2  # 1e-6 and 1e-4 fail, 1e-2 factorises
+        np.testing.assert_allclose(c @ c.T, indefinite + 1e-2 * eye, atol=1e-12)
+        assert not np.all(np.isfinite(gp.jittered_cholesky(jnp.asarray(-np.eye(6)), jnp.ones(6))))
+
+
+def test_a_gram_matrix_that_never_factorises_names_seed_and_iteration():
+    """A non-finite outcome makes the GP's Gram matrix unfactorisable: the run stops with
+    RewardModelError naming the sweep point, the seed and the iteration."""
+    from hireps_jax.experiment.runner import RewardModelError, check_finite
+
+    post = gp.condition(gp.GPParams(jnp.float32(0.0), jnp.zeros(1), jnp.float32(-2.0), jnp.float32(0.0)),
+                        gp.GPData(jnp.array([[0.0], [jnp.nan]]), jnp.array([1.0, 2.0]), jnp.array([True, True])))
+    assert not bool(gp.factor_ok(post))
+    ok = np.ones((1, 3, 4), bool)
+    ok[0, 2, 3] = False
+    metrics = {"reward": np.zeros((1, 3, 4)), "gp_ok": ok}
+    with pytest.raises(RewardModelError, match=r"sweep point 'EPD', seed 7, iteration 13.*did not factorise"):
+        check_finite(metrics, 10, np.array([5, 6, 7]), ["EPD"])

@@ -121,6 +121,7 @@ class BoDirectExperiment:
             "queries_iteration": jnp.float32(1.0),
             "model_error": jnp.abs(predicted[0] - true),  # at the queried ω, before its rating
             **gp.summary(params),
+            "gp_ok": gp.factor_ok(post),
             "bad_reward": first_nonfinite(mu),
         }
         return carry._replace(learner=BoState(data, params, gains, best)), metrics

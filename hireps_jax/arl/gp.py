@@ -37,6 +37,7 @@ import optax
 
 MEANS = ("constant", "centred", "zero")
 JITTER = 1e-6  # added to the diagonal, relative to θ0²
+JITTER_STEPS = 4  # escalation: JITTER × 100^k, k = 0..3 (up to 1e0 θ0²), while not PD
 # log-space box of the fit (after standardising the data): keeps L-BFGS away from
 # the degenerate optima (β → 0 interpolation, length scales → 0 or ∞)
 LOG_LENGTH = (math.log(1e-2), math.log(1e2))
@@ -107,15 +108,66 @@ def kernel(params: GPParams, a, b):
 
 
 def _gram(params: GPParams, data: GPData):
+    """K + β I over the rated rows (identity on padding), without the jitter."""
     m = data.mask
     k = kernel(params, data.x, data.x)
     k = jnp.where(m[:, None] & m[None, :], k, 0.0)
-    diag = jnp.where(m, params.noise + JITTER * jnp.exp(2.0 * params.log_signal), 1.0)
-    return k + jnp.diag(diag)
+    return k + jnp.diag(jnp.where(m, params.noise, 1.0))
+
+
+@jax.custom_vjp
+def jittered_cholesky(a, unit):
+    """Lower Cholesky factor of a + diag(unit) j with the smallest j = JITTER · 100^k
+    (k < JITTER_STEPS) that factorises; NaN if none does (`factor_ok` says which).
+    `unit` [n]: each row's jitter scale (θ0² on rated rows, 0 on padding).
+
+    The escalation is a while loop that runs no step when the first jitter works, so
+    a well-conditioned matrix costs one factorisation; the gradient is the adjoint of
+    the Cholesky factorisation at the jitter used (the jitter is a constant)."""
+    return _escalate(a, unit)[0]
+
+
+def _escalate(a, unit):
+    def chol(k):
+        return jnp.linalg.cholesky(a + jnp.diag(unit * (JITTER * 100.0**k)))
+
+    def failing(state):
+        k, c = state
+        return (k < JITTER_STEPS - 1) & ~jnp.all(jnp.isfinite(c))
+
+    k, c = jax.lax.while_loop(failing, lambda s: (s[0] + 1, chol(s[0] + 1)), (0, chol(0)))
+    return c, k
+
+
+def _jittered_fwd(a, unit):
+    c, k = _escalate(a, unit)
+    return c, (c, k)
+
+
+def _jittered_bwd(res, g):
+    """Ā = ½ (S + Sᵀ), S = L⁻ᵀ Φ(Lᵀ L̄) L⁻¹ with Φ the lower triangle, diagonal halved
+    (the adjoint of A = L Lᵀ for symmetric A, as jax.numpy's own Cholesky rule); the
+    jitter scales get diag(Ā) times the jitter used."""
+    c, k = res
+    phi = jnp.tril(c.T @ g)
+    phi = phi - 0.5 * jnp.diag(jnp.diagonal(phi))
+    tri = jax.scipy.linalg.solve_triangular
+    s = tri(c, tri(c, phi.T, lower=True, trans=1).T, lower=True, trans=1)  # L⁻ᵀ Φ L⁻¹
+    a_bar = 0.5 * (s + s.T)
+    return a_bar, jnp.diagonal(a_bar) * (JITTER * 100.0**k)
+
+
+jittered_cholesky.defvjp(_jittered_fwd, _jittered_bwd)
+
+
+def factor_ok(post: "GPPosterior"):
+    """The Gram matrix of `post` factorised with one of the escalated jitters."""
+    return jnp.all(jnp.isfinite(post.chol))
 
 
 def condition(params: GPParams, data: GPData) -> GPPosterior:
-    chol = jnp.linalg.cholesky(_gram(params, data))
+    unit = jnp.where(data.mask, jnp.exp(2.0 * params.log_signal), 0.0)
+    chol = jittered_cholesky(_gram(params, data), unit.astype(data.y.dtype))
     resid = jnp.where(data.mask, data.y - params.mean, 0.0)
     alpha = jax.scipy.linalg.cho_solve((chol, True), resid)
     return GPPosterior(params, data, chol, alpha)

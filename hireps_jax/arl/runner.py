@@ -184,6 +184,7 @@ class ArlExperiment:
             "model_error": jnp.sqrt(jnp.mean((mu - true) ** 2)),
             **gp.summary(params),
             "gp_full": jnp.all(out.data.mask),  # capacity reached: no more ratings are asked
+            "gp_ok": gp.factor_ok(post),
             "bad_reward": first_nonfinite(mu),
             **info,
         }

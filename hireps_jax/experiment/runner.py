@@ -240,6 +240,10 @@ class ResourceError(RuntimeError):
     """A run would need more memory than the device has."""
 
 
+class RewardModelError(RuntimeError):
+    """The reward model's GP could not factorise its Gram matrix (active reward learning)."""
+
+
 def first_nonfinite(rewards: jax.Array) -> jax.Array:
     """(sample, decision step) of the first non-finite entry of rewards (N,) or
     (N, K), or (-1, -1) when all are finite (the metric `bad_reward`)."""
@@ -257,9 +261,20 @@ def _earliest(mask):
 
 
 def check_finite(metrics: dict, start: int, seeds, labels, task: str = "the task") -> None:
-    """Raise PhysicsError, TaskError or SolverError naming sweep point, seed and
-    iteration (and the decision step or sample) of the first failure."""
+    """Raise PhysicsError, RewardModelError, TaskError or SolverError naming sweep point,
+    seed and iteration (and the decision step or sample) of the first failure."""
     shape = np.asarray(metrics["reward"]).shape[:3]
+    if "gp_ok" in metrics:
+        ok = _flag(metrics, "gp_ok", shape).astype(bool).all(axis=-1)
+        if not ok.all():
+            p, s, t = _earliest(~ok)
+            raise RewardModelError(
+                f"sweep point {labels[p]!r}, seed {int(seeds[s])}, iteration {start + t}: the "
+                "reward model's Gram matrix K + βI did not factorise even with the largest "
+                "jitter (hireps_jax.arl.gp: JITTER escalated up to θ0²), which a finite kernel "
+                "never needs: look for non-finite outcomes of the task (its `outcome` for these "
+                "actions) or ratings, the usual cause."
+            )
     if "physics_ok" in metrics:
         ok = _flag(metrics, "physics_ok", shape).astype(bool)
         if not ok.all():
