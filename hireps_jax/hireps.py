@@ -214,24 +214,27 @@ class HiREPS:
                 "sample's weight to 1/N, and the dual's fallback would drop it and the "
                 f"entropy bound. Use samples_per_iteration >= {dv + 2} or fewer value features."
             )
-        log_resp, valid = self._responsibilities(old, buffer)
-        kappa_abs = self._kappa(hp["kappa"], log_resp, valid, buffer.valid)
-        phi = jax.vmap(self.value_features)(buffer.contexts)
-        problem = dual.DualProblem(
-            rewards=buffer.rewards,
-            log_resp=log_resp,
-            valid=valid,
-            phi=phi,
-            mask=buffer.valid,
-            epsilon=jnp.asarray(hp["epsilon"], jnp.float32),
-            kappa=kappa_abs,
-            phi_next=phi_next,
-        )
+        problem = self.dual_problem(old, buffer, hp, phi_next)
         sol = dual.solve(
             problem, self.solver, self.solver_maxiter, self.solver_tol, self.entropy != "off",
             self.value_l2,
         )
-        return jnp.where(valid, jnp.exp(sol.log_weights), 0.0), sol
+        return jnp.where(problem.valid, jnp.exp(sol.log_weights), 0.0), sol
+
+    def dual_problem(self, old: PolicyParams, buffer: Buffer, hp, phi_next=None) -> dual.DualProblem:
+        """The dual instance of step 3 (A.15, or A.29 with `phi_next`): the E-step's
+        responsibilities, the absolute entropy bound κ̃ and the value features."""
+        log_resp, valid = self._responsibilities(old, buffer)
+        return dual.DualProblem(
+            rewards=buffer.rewards,
+            log_resp=log_resp,
+            valid=valid,
+            phi=jax.vmap(self.value_features)(buffer.contexts),
+            mask=buffer.valid,
+            epsilon=jnp.asarray(hp["epsilon"], jnp.float32),
+            kappa=self._kappa(hp["kappa"], log_resp, valid, buffer.valid),
+            phi_next=phi_next,
+        )
 
     def _responsibilities(self, policy: PolicyParams, buffer: Buffer):
         if self.n_options == 1:  # a single option is responsible for every sample

@@ -363,13 +363,6 @@ def breakdown(options, dims, samples, seeds: int, iterations: int, solver: str, 
         keys = jax.random.split(jax.random.PRNGKey(1), seeds)
         w = jax.vmap(lambda s, h: learner.weights(s.policy, s.buffer, h)[0])(st, hpj)
 
-        def problem(s, h):  # the dual instance `weights` solves
-            log_resp, valid = learner._responsibilities(s.policy, s.buffer)
-            kappa = learner._kappa(h["kappa"], log_resp, valid, s.buffer.valid)
-            phi = jax.vmap(learner.value_features)(s.buffer.contexts)
-            return dual.DualProblem(s.buffer.rewards, log_resp, valid, phi, s.buffer.valid,
-                                    h["epsilon"], kappa)
-
         stages = {
             "ask (sampling)": (lambda s, k, c, h: learner.ask(k, s, c, h), (st, keys, ctx, hpj)),
             "weights (E-step + dual)": (lambda s, h: learner.weights(s.policy, s.buffer, h),
@@ -377,7 +370,7 @@ def breakdown(options, dims, samples, seeds: int, iterations: int, solver: str, 
             "  dual.solve alone": (lambda p: dual.solve(p, learner.solver, learner.solver_maxiter,
                                                         learner.solver_tol,
                                                         learner.entropy != "off"),
-                                   (jax.vmap(problem)(st, hpj),)),
+                                   (jax.vmap(lambda s, h: learner.dual_problem(s.policy, s.buffer, h))(st, hpj),)),
             "fit (M-step)": (lambda s, w: learner.fit(s.policy, s.buffer, w), (st, w)),
             "iteration (all of it)": (lambda c, h: exp.iteration(c, h, 3), (carry, hpj)),
         }
