@@ -55,7 +55,12 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
-UNROLL = 4  # time steps per loop trip of the scans (less loop overhead on a CPU)
+
+def unroll(n_options: int) -> int:
+    """Time steps per loop trip of the scans. On the 2-core CPU (scripts/bench_hmm.py)
+    4 trips cost less loop overhead from 20 options on, but made the O = 4 E-step of one
+    sequence 2.2× slower than 1 (T = 100 and 500, float32)."""
+    return 1 if n_options <= 8 else 4
 
 
 class Posterior(NamedTuple):
@@ -114,8 +119,8 @@ def _scaled_inputs(log_term, log_noterm, log_act, log_lik, valid):
     L = exp(log_lik - ℓ_t)."""
     shift = jnp.max(log_lik, axis=-1)
     shift = jnp.where(jnp.isfinite(shift) & valid, shift, 0.0)
-    lik = jnp.exp(log_lik - shift[:, None])
-    return jnp.exp(log_term), jnp.exp(log_noterm), jnp.exp(log_act) * lik, jnp.exp(log_noterm) * lik, shift
+    log_lik = log_lik - shift[:, None]
+    return jnp.exp(log_term), jnp.exp(log_noterm), jnp.exp(log_act + log_lik), jnp.exp(log_noterm + log_lik), shift
 
 
 def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Posterior:
@@ -149,11 +154,9 @@ def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Poste
         return m, (jnp.where(valid, z, 1.0), m)
 
     init = jnp.full((O,), 1.0 / O, dtype)  # unused at t = 0
-    _, (z, marg) = jax.lax.scan(fwd, init, (term, new, stay, mask, is_first), unroll=UNROLL)
+    _, (z, marg) = jax.lax.scan(fwd, init, (term, new, stay, mask, is_first), unroll=unroll(O))
     prev = jnp.concatenate([init[None], marg[:-1]], axis=0)  # α̂_{t-1}
     into = jnp.where(is_first[:, None], 1.0, jnp.sum(prev * term, axis=-1, keepdims=True))
-    scale = jnp.where(z > 0, z, 1.0)[:, None]
-    alpha = jnp.stack([prev * stay, into * new], axis=-1) / scale[..., None]  # [T, O, 2]
 
     # backward (3.12): β̂_{t-1}(p) from step t, β̂ = 1 at and after the last valid step
     def bwd(beta_next, x):
@@ -163,43 +166,47 @@ def forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) -> Poste
         return jnp.where(valid, beta, jnp.ones_like(beta)), beta_next  # emits β̂_t
 
     _, beta = jax.lax.scan(bwd, jnp.ones((O,), dtype), (term, new, stay, mask, z), reverse=True,
-                           unroll=UNROLL)
+                           unroll=unroll(O))
 
-    gamma = alpha * beta[:, :, None]
+    # γ_t(o, b) = α̂_t(o, b) β̂_t(o), α̂_t rebuilt from α̂_{t-1} and z_t; b = 0 and b = 1 apart
+    scaled_beta = beta / jnp.where(z > 0, z, 1.0)[:, None]
+    gamma_stay, gamma_new = prev * stay * scaled_beta, into * new * scaled_beta
     # p(o_t = p | b_{t+1} = 1, τ) ∝ α̂_t(p) β_p(s_{t+1}): ξ_t factorises given b_{t+1} = 1
     nxt_term = jnp.concatenate([term[1:], jnp.ones((1, O), dtype)], axis=0)
     split = marg * nxt_term
     total = jnp.sum(split, axis=-1, keepdims=True)
     split = split / jnp.where(total > 0, total, 1.0)
     c = jnp.where(mask, jnp.log(z) + shift, 0.0)
-    return _finish(gamma, split, jnp.sum(c), c, mask, split_given_term=True)
+    return _finish(gamma_stay, gamma_new, split, jnp.sum(c), c, mask, split_given_term=True)
 
 
-def _finish(gamma, tj, log_ll, c, mask, split_given_term=False) -> Posterior:
-    """Posteriors, eq. 3.14/3.15 weights and targets from γ and the term_joint factor."""
-    dtype = gamma.dtype
-    total = jnp.sum(gamma, axis=(1, 2), keepdims=True)  # α̂·β̂ = γ up to rounding
-    gamma = gamma / jnp.where(total > 0, total, 1.0)
+def _finish(gamma_stay, gamma_new, tj, log_ll, c, mask, split_given_term=False) -> Posterior:
+    """Posteriors, eq. 3.14/3.15 weights and targets from γ_t(o, b) ([T, O] for b = 0 and
+    b = 1, kept apart until the end: a trailing axis of 2 vectorises badly) and the
+    term_joint factor."""
+    dtype = gamma_stay.dtype
+    total = jnp.sum(gamma_stay + gamma_new, axis=1, keepdims=True)  # α̂·β̂ = γ up to rounding
     possible = jnp.isfinite(log_ll)
-    valid = mask & possible
-    gamma = jnp.where(valid[:, None, None], gamma, 0.0)
-    occupancy = jnp.sum(gamma, axis=-1)
-    w_O = jnp.sum(gamma[:, :, 1], axis=-1)
-    t_O = jnp.where(w_O[:, None] > 0, gamma[:, :, 1] / jnp.where(w_O > 0, w_O, 1.0)[:, None], 0.0)
-    has_next = valid & jnp.concatenate([mask[1:], jnp.zeros((1,), bool)])
+    valid = (mask & possible)[:, None]
+    scale = jnp.where(valid, 1.0 / jnp.where(total > 0, total, 1.0), 0.0)
+    gamma_stay, gamma_new = gamma_stay * scale, gamma_new * scale
+    occupancy = gamma_stay + gamma_new
+    w_O = jnp.sum(gamma_new, axis=-1)
+    t_O = jnp.where(w_O[:, None] > 0, gamma_new / jnp.where(w_O > 0, w_O, 1.0)[:, None], 0.0)
+    has_next = valid & jnp.concatenate([mask[1:], jnp.zeros((1,), bool)])[:, None]
     if split_given_term:  # tj holds p(o_t | b_{t+1} = 1, τ): times p(b_{t+1} = 1 | τ)
         w_next = jnp.concatenate([w_O[1:], jnp.zeros((1,), dtype)])
         term_joint = tj * w_next[:, None]
     else:
         term_joint = tj
-    term_joint = jnp.where(has_next[:, None], term_joint, 0.0)
-    w_B = jnp.where(has_next[:, None], occupancy, 0.0)
+    term_joint = jnp.where(has_next, term_joint, 0.0)
+    w_B = jnp.where(has_next, occupancy, 0.0)
     t_B = jnp.where(w_B > 0, term_joint / jnp.where(w_B > 0, w_B, 1.0), 0.0)
     t_B = jnp.clip(t_B, 0.0, 1.0)
     return Posterior(
         log_likelihood=jnp.where(possible, log_ll, -jnp.inf),
         step_log_evidence=c,
-        gamma=gamma,
+        gamma=jnp.stack([gamma_stay, gamma_new], axis=-1),
         occupancy=occupancy,
         term_joint=term_joint,
         w_B=w_B,
@@ -266,4 +273,5 @@ def dense_forward_backward(log_term, log_act, log_lik, mask, log_noterm=None) ->
     )
     xi = xi.reshape(T, 2, O, 2, O)
     log_tj = logsumexp(xi[:, :, :, 1, :], axis=(1, 3))
-    return _finish(jnp.exp(log_gamma), jnp.exp(log_tj), jnp.sum(c), c, mask)
+    gamma = jnp.exp(log_gamma)
+    return _finish(gamma[..., 0], gamma[..., 1], jnp.exp(log_tj), jnp.sum(c), c, mask)
