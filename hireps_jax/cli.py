@@ -6,6 +6,7 @@ from hireps_jax import _xla
 
 _xla.configure()
 
+import enum  # noqa: E402
 import os  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
@@ -24,6 +25,18 @@ OVERWRITE = typer.Option(help="replace the results in the run folder if they bel
 BLOCK = typer.Option(min=1, help="(point, seed) pairs per compiled batch (default: 1 on a CPU, "
                                   "256 on a GPU); part of what a result depends on")
 DEBUG = typer.Option(help="show the traceback of an error")
+BACKEND = typer.Option(help="local: the groups one after another in this process; ray: every "
+                            "group a task on a Ray cluster (pip install 'hireps-jax[ray]'), the "
+                            "same numbers")
+ADDRESS = typer.Option(help="--backend ray: the cluster to join (e.g. auto, or ray://HOST:10001; "
+                            "default: start a local one on this machine's cores)")
+SEEDS_PER_TASK = typer.Option(min=1, help="--backend ray: split each group's seeds into tasks of "
+                                          "this many (default: one task a group)")
+
+
+class Backend(str, enum.Enum):
+    local = "local"
+    ray = "ray"
 
 
 def _interrupt(signum, frame):
@@ -53,7 +66,9 @@ def _parse_sets(sets: list[str], single: bool = False) -> dict:
 
 def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optional[int],
              seeds: Optional[int], out: Optional[Path], progress: bool, overwrite: bool,
-             block: Optional[int], debug: bool, rating: Optional[dict] = None):
+             block: Optional[int], debug: bool, rating: Optional[dict] = None,
+             backend: str = "local", address: Optional[str] = None,
+             seeds_per_task: Optional[int] = None):
     """Plan, run and plot; `sets` are --set items, a grid of values (sweep) or single
     overrides (run). With `rating` (host, port, variant) one seed runs with a person
     rating on the web page. Every expected failure is one line on stderr (exit 2), Ctrl-C
@@ -76,10 +91,14 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
         import jax
 
         from hireps_jax.experiment import config, plots, store, sweep as sweeps
-        from hireps_jax.experiment.runner import PhysicsError, ResourceError, SolverError, TaskError
+        from hireps_jax.experiment.runner import ResourceError
 
-        expected = (config.ConfigError, SolverError, PhysicsError, TaskError, ResourceError,
-                    store.RunFolderError, ValueError, OSError)
+        expected = (config.ConfigError, *sweeps.GROUP_ERRORS, ResourceError, store.RunFolderError,
+                    ValueError, OSError)
+        if backend == "ray":
+            from hireps_jax.experiment import distributed
+
+            expected += (distributed.WorkerMismatch, distributed.WorkerLost)
         server = None
         previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
         try:
@@ -101,7 +120,8 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
                 typer.echo(f"rate the outcomes at {server.url} (ratings: {server.session.store.path})", err=True)
             _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base,
                                        overwrite=overwrite, block=block,
-                                       say=lambda m: typer.echo(m, err=True))
+                                       say=lambda m: typer.echo(m, err=True), backend=backend,
+                                       address=address, seeds_per_task=seeds_per_task)
             png = plots.plot_runs([out])
         except expected as err:
             if debug:
@@ -137,12 +157,15 @@ def run(
     out: Annotated[Optional[Path], OUT] = None,
     overwrite: Annotated[bool, OVERWRITE] = False,
     block: Annotated[Optional[int], BLOCK] = None,
+    backend: Annotated[Backend, BACKEND] = Backend.local,
+    address: Annotated[Optional[str], ADDRESS] = None,
+    seeds_per_task: Annotated[Optional[int], SEEDS_PER_TASK] = None,
     progress: Annotated[bool, typer.Option(help="show progress")] = True,
     debug: Annotated[bool, DEBUG] = False,
 ):
     """Run an experiment (all its variants), every seed of a group in one compiled program."""
     _execute(config_path, set_ or [], False, iterations, seeds, out, progress, overwrite, block,
-             debug)
+             debug, backend=backend.value, address=address, seeds_per_task=seeds_per_task)
 
 
 @app.command()
@@ -154,11 +177,15 @@ def sweep(
     out: Annotated[Optional[Path], OUT] = None,
     overwrite: Annotated[bool, OVERWRITE] = False,
     block: Annotated[Optional[int], BLOCK] = None,
+    backend: Annotated[Backend, BACKEND] = Backend.local,
+    address: Annotated[Optional[str], ADDRESS] = None,
+    seeds_per_task: Annotated[Optional[int], SEEDS_PER_TASK] = None,
     progress: Annotated[bool, typer.Option(help="show progress")] = True,
     debug: Annotated[bool, DEBUG] = False,
 ):
     """Run a grid: numeric hyperparameters are batched, other keys compile once per value."""
-    _execute(config_path, set_, True, iterations, seeds, out, progress, overwrite, block, debug)
+    _execute(config_path, set_, True, iterations, seeds, out, progress, overwrite, block, debug,
+             backend=backend.value, address=address, seeds_per_task=seeds_per_task)
 
 
 @app.command()

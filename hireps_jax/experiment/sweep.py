@@ -12,7 +12,14 @@ the processor model), float and matmul precision, XLA_FLAGS and the versions of
 the numerical packages. A run folder is reused or
 resumed only when every group's identity equals the stored one; otherwise
 `execute` refuses with the differing keys (choose another folder, or
-overwrite). The chunk size is not part of it: it never changes the numbers.
+overwrite). The chunk size is not part of it: it never changes the numbers, and
+neither does the backend: `local` runs the groups one after another in this
+process, `ray` (hireps_jax.experiment.distributed) as tasks on a Ray cluster.
+
+A group that fails for a numerical reason (`GROUP_ERRORS`: a diverging solver,
+non-finite physics, rewards or reward model) is recorded as failed with its
+error and the other groups still run; `execute` then raises the first one's
+error class with every failed group's labels and message.
 """
 
 from __future__ import annotations
@@ -29,7 +36,13 @@ import jax
 import numpy as np
 
 from hireps_jax.experiment import build, config, store
-from hireps_jax.experiment.runner import default_block, run
+from hireps_jax.experiment.runner import (
+    PhysicsError, RewardModelError, SolverError, TaskError, default_block, run,
+)
+
+# a group's own numerical failure: recorded, and the other groups go on
+GROUP_ERRORS = (SolverError, PhysicsError, TaskError, RewardModelError)
+BACKENDS = ("local", "ray")
 
 
 @dataclasses.dataclass
@@ -101,17 +114,26 @@ def execute(
     overwrite: bool = False,
     block: int | None = None,
     say: Callable[[str], None] = print,
+    backend: str = "local",
+    address: str | None = None,
+    seeds_per_task: int | None = None,
 ):
     """Run every group for `seeds` seeds (0..seeds-1); write and return the results.
 
     With `out`, each group checkpoints after every chunk and a rerun of the same
     run into the same `out` reuses finished groups and resumes the others; a
     folder that holds another run is refused (RunFolderError) unless
-    `overwrite`. The record says running / complete / interrupted / failed;
-    its wall time sums over invocations.
+    `overwrite`. The record says running / complete / interrupted / failed, per
+    group too; its wall time sums over invocations. `backend = "ray"` runs the
+    groups (split into tasks of `seeds_per_task` seeds) on the Ray cluster at
+    `address` (None: a local one on this machine's cores), with the same numbers.
     """
     if seeds < 1:
         raise ValueError(f"seeds must be at least 1 (got {seeds})")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r} is not one of {', '.join(BACKENDS)}")
+    if backend == "local" and (address is not None or seeds_per_task is not None):
+        raise ValueError("--address and --seeds-per-task need --backend ray")
     block = block or default_block()
     ids = [identity(g, seeds, block) for g in groups]
     record = {**store.environment_record(), "seeds": seeds, "block": block, "status": "running",
@@ -139,25 +161,76 @@ def execute(
     save("running")  # the record first: a folder with it is recognisably a run folder
     if out is not None and base is not None:
         store.write_toml(out / "config.toml", base)
-    results = []
     try:
-        for i, group in enumerate(groups):
-            gdir = out / f"group_{i:03d}" if out is not None else None
-            where = f"group {i + 1}/{len(groups)}"
-            results.append(_run_group(group, ids[i], seeds, block, gdir, progress, where, say,
-                                      record["groups"][i], lambda: save("running")))
+        if backend == "local":
+            results, failures = _run_local(groups, ids, seeds, block, out, progress, say, record, save)
+        else:
+            from hireps_jax.experiment import distributed
+
+            results, failures = distributed.run_groups(
+                groups, ids, seeds, block, out, progress, say, record, save,
+                address=address, seeds_per_task=seeds_per_task)
     except KeyboardInterrupt:
-        running = next((g for g in record["groups"] if g["status"] == "running"), None)
-        if running is not None and out is not None:  # what is on disk, whenever Ctrl-C came
-            running["iterations_done"] = store.checkpoint_start(out / running["dir"] / "checkpoint.npz")
-        at = f"iteration {running['iterations_done']} of {running['dir']}" if running else "start-up"
+        for g, group in zip(record["groups"], groups):  # what is on disk, whenever Ctrl-C came
+            if g["status"] in ("running", "queued") and out is not None:
+                g["iterations_done"] = stored_iterations(out / g["dir"], group.cfg.iterations)
+                if g["iterations_done"] == group.cfg.iterations:
+                    g["status"] = "complete"
+        running = [g for g in record["groups"] if g["status"] == "running"]
+        at = ", ".join(f"iteration {g['iterations_done']} of {g['dir']}" for g in running) or "start-up"
         save("interrupted", interrupted_at=at)
         raise Interrupted(f"interrupted at {at}; rerun the same command to resume") from None
     except Exception as err:
         save("failed", error=f"{type(err).__name__}: {err}")
         raise
+    if failures:
+        message = failure_report(record, failures)
+        save("failed", error=message, failed=[record["groups"][i]["dir"] for i, _ in failures])
+        first = failures[0][1]
+        raise type(first)(message) from first
     save("complete")
     return results, record
+
+
+def stored_iterations(gdir: Path, iterations: int) -> int:
+    """Iterations a group's folder holds: its checkpoint's, or the least over its seed
+    parts (the ray backend; a finished part counts `iterations`)."""
+    if (gdir / "metrics.npz").exists():
+        return iterations
+    parts = sorted(gdir.glob("seeds_*"))
+    if not parts:
+        return store.checkpoint_start(gdir / "checkpoint.npz")
+    return min(iterations if (p / "metrics.npz").exists() else store.checkpoint_start(p / "checkpoint.npz")
+               for p in parts)
+
+
+def failure_report(record: dict, failures: list) -> str:
+    """One line naming every failed group, its labels and its error."""
+    parts = []
+    for i, err in failures:
+        g = record["groups"][i]
+        labels = ", ".join(p["label"] for p in g["points"])
+        parts.append(f"{g['dir']} [{labels}]: {type(err).__name__}: {err}")
+    rest = " (the others are complete)" if len(failures) < len(record["groups"]) else ""
+    return f"{len(failures)} of {len(record['groups'])} group(s) failed{rest}: " + "; ".join(parts)
+
+
+def _run_local(groups, ids, seeds, block, out, progress, say, record, save):
+    """The groups one after another in this process: (results, [(index, error)])."""
+    results, failures = [], []
+    for i, group in enumerate(groups):
+        gdir = out / f"group_{i:03d}" if out is not None else None
+        where = f"group {i + 1}/{len(groups)}"
+        try:
+            results.append(_run_group(group, ids[i], np.arange(seeds), block, gdir, progress, where,
+                                      say, record["groups"][i], lambda: save("running")))
+        except GROUP_ERRORS as err:
+            record["groups"][i].update(status="failed", error=f"{type(err).__name__}: {err}")
+            save("running")
+            say(f"{gdir.name if gdir is not None else where} failed: {type(err).__name__}: {err}")
+            results.append(None)
+            failures.append((i, err))
+    return results, failures
 
 
 def _claim(out: Path, ids: list[dict], overwrite: bool) -> dict | None:
@@ -209,7 +282,9 @@ KEPT_FILES = ("ratings.sqlite",)  # a person's ratings (hireps rate): belong to 
 
 
 def _has_results(out: Path) -> bool:
-    return any(out.glob("group_*/metrics.npz")) or any(out.glob("group_*/checkpoint.npz"))
+    """Metrics or checkpoints of a group, or of a seed part of one (the ray backend)."""
+    return any(any(out.glob(f"group_*/{part}{name}.npz")) for part in ("", "seeds_*/")
+               for name in ("metrics", "checkpoint"))
 
 
 def _is_run_file(path: Path, names=RUN_FILES + KEPT_FILES) -> bool:
@@ -227,10 +302,11 @@ def _clear(out: Path) -> None:
             path.unlink()
 
 
-def _run_group(group: Group, ident: dict, seeds: int, block: int, gdir: Path | None,
+def _run_group(group: Group, ident: dict, seed_ids, block: int, gdir: Path | None,
                progress: bool, where: str, say, status: dict, save_record: Callable[[], None]):
+    """Run (or reuse, or resume) one group for `seed_ids` in `gdir`: its metrics (P, S, T)."""
     cfg = group.cfg
-    seed_ids = np.arange(seeds)
+    seeds = len(seed_ids)
     hp = {k: np.asarray([p.hp[k] for p in group.points], np.float32) for k in group.points[0].hp}
     labels = [p.label for p in group.points]
     exp = group.experiment
@@ -281,4 +357,4 @@ def _join(done: dict, new: dict) -> dict:
     return {k: np.concatenate([done[k], new[k]], axis=2) for k in new}
 
 
-__all__ = ["Group", "Interrupted", "Point", "execute", "identity", "plan"]
+__all__ = ["BACKENDS", "GROUP_ERRORS", "Group", "Interrupted", "Point", "execute", "identity", "plan"]

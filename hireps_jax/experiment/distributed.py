@@ -1,0 +1,278 @@
+"""The Ray backend of `sweep.execute` (`hireps sweep --backend ray`): every group,
+or every part of `seeds_per_task` seeds of a group, is one Ray task.
+
+- The run folder stays the one source of truth. A task writes what the local
+  backend writes (the group's config and identity, a checkpoint after every
+  chunk, the metrics), atomically, into the run folder, which must therefore lie
+  on a file system every node sees: a task that does not find the run's
+  record.json fails the run naming its host. A group run as one task is written
+  exactly as `local` writes it, so either backend resumes the other's folder;
+  the parts of a split group live in group_XXX/seeds_LLLLL-HHHHH/ until the
+  driver joins them into group_XXX/metrics.npz.
+- The same numbers as `local`: a (point, seed) pair's numbers depend only on its
+  seed, hyperparameters and block width (hireps_jax.experiment.runner), so how
+  seeds are split and where and in which order tasks run change nothing. Each
+  task first checks that its worker has the group's identity (device, XLA
+  flags, float settings, package versions) and fails the run with the
+  differences (WorkerMismatch) where it does not.
+- Failures: a worker process that dies is retried by Ray (`MAX_RETRIES` times),
+  the retry resuming from the task's last checkpoint; after that its group fails
+  (WorkerLost). A numerical failure (`sweep.GROUP_ERRORS`) fails its group only.
+  Any other error stops the run, as it does with `local`.
+- Progress: tasks report their status, iterations done, host and pid to a small
+  actor; the driver polls it (`POLL` s), keeps every group's status and tasks
+  in record.json and shows one bar over tasks × iterations.
+- Ctrl-C on the driver cancels the tasks (their worker processes are killed) and
+  records what the checkpoints hold; the same command resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import socket
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from hireps_jax.experiment import build, store, sweep
+
+MAX_RETRIES = 3  # Ray's retries of a task whose worker process died
+POLL = 0.2  # seconds between the driver's looks at the tasks' progress
+
+
+class WorkerMismatch(RuntimeError):
+    """A worker would compute other numbers than the run's identity says, or
+    cannot see the run folder."""
+
+
+class WorkerLost(RuntimeError):
+    """A group's worker process died more often than Ray retries a task."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    group: int
+    lo: int  # seeds lo .. hi - 1 of the group
+    hi: int
+    whole: bool  # the group's only task: written as the local backend writes a group
+
+    @property
+    def key(self) -> str:
+        return f"{self.group}:{self.lo}"
+
+    def folder(self, gdir: Path | None) -> Path | None:
+        if gdir is None or self.whole:
+            return gdir
+        return gdir / f"seeds_{self.lo:05d}-{self.hi - 1:05d}"
+
+    def identity(self, ident: dict) -> dict:
+        return ident if self.whole else {**ident, "task_seeds": [self.lo, self.hi]}
+
+
+def tasks_of(n_groups: int, seeds: int, seeds_per_task: int | None) -> list[Task]:
+    """Every group cut into parts of `seeds_per_task` seeds (None: one task a group)."""
+    if seeds_per_task is not None and seeds_per_task < 1:
+        raise ValueError(f"seeds_per_task must be at least 1 (got {seeds_per_task})")
+    width = seeds if seeds_per_task is None else min(seeds_per_task, seeds)
+    bounds = [(lo, min(lo + width, seeds)) for lo in range(0, seeds, width)]
+    return [Task(g, lo, hi, len(bounds) == 1) for g in range(n_groups) for lo, hi in bounds]
+
+
+class _Tracker:
+    """Ray actor: the last status each task reported."""
+
+    def __init__(self):
+        self.status = {}
+
+    def update(self, key, status):
+        self.status[key] = status
+
+    def get(self):
+        return dict(self.status)
+
+
+def _task(cfg, points, ident, seeds, task: Task, block, gdir, run_dir, where, tracker):
+    """One task on a worker: rebuild the group, check the identity, run its seeds."""
+    import ray
+
+    host = socket.gethostname()
+    if run_dir is not None and not (Path(run_dir) / "record.json").exists():
+        raise WorkerMismatch(f"{where}: the worker on {host} does not see the run folder {run_dir} "
+                             "(--backend ray needs it on a file system shared by every node)")
+    group = sweep.Group(cfg, points, build.experiment(cfg))
+    diff = store.differences(ident, sweep.identity(group, seeds, block))
+    if diff:
+        raise WorkerMismatch(f"{where}: the worker on {host} would compute other numbers than this "
+                             f"run's identity (run → worker): {'; '.join(diff[:8])}")
+    status = {"status": "running", "iterations_done": 0}
+
+    def report():
+        ray.get(tracker.update.remote(task.key, {**status, "host": host, "pid": os.getpid()}))
+
+    report()
+    try:
+        metrics = sweep._run_group(group, task.identity(ident), np.arange(task.lo, task.hi), block,
+                                   task.folder(gdir), False, where, lambda _: None, status, report)
+    except sweep.GROUP_ERRORS as err:
+        return {"error": type(err).__name__, "message": str(err)}
+    return {"metrics": metrics}
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'hireps-jax[ray]'") from None
+    return ray
+
+
+ERRORS = {cls.__name__: cls for cls in (*sweep.GROUP_ERRORS, WorkerLost)}
+
+
+def run_groups(groups, ids, seeds, block, out, progress, say, record, save, address=None,
+               seeds_per_task=None):
+    """`sweep.execute`'s loop on a Ray cluster: (results, [(group index, error)])."""
+    ray = _ray()
+    from tqdm.auto import tqdm
+
+    iterations = {i: g.cfg.iterations for i, g in enumerate(groups)}
+    tasks = tasks_of(len(groups), seeds, seeds_per_task)
+    gdirs = [out / f"group_{i:03d}" if out is not None else None for i in range(len(groups))]
+    parts: dict[int, dict[int, dict]] = {i: {} for i in range(len(groups))}
+    results, failures = [None] * len(groups), []
+    for i, gdir in enumerate(gdirs):  # groups finished before: read, as `local` does
+        if gdir is not None and (gdir / "metrics.npz").exists():
+            results[i] = store.read_npz(gdir / "metrics.npz")
+            record["groups"][i].update(status="complete", iterations_done=iterations[i])
+            (gdir / "checkpoint.npz").unlink(missing_ok=True)
+            for p in gdir.glob("seeds_*"):  # left by a stop between the join and the clean-up
+                shutil.rmtree(p)
+            say(f"{gdir.name} complete, reused")
+    todo = [t for t in tasks if results[t.group] is None]
+    for t in todo:
+        folder = t.folder(gdirs[t.group])
+        if not t.whole and folder is not None and (folder / "metrics.npz").exists():
+            parts[t.group][t.lo] = store.read_npz(folder / "metrics.npz")
+    todo = [t for t in todo if t.lo not in parts[t.group]]
+    done_before = len(tasks) - len(todo)
+    bar = tqdm(total=sum(iterations[t.group] for t in tasks), desc="sweep", unit="it",
+               disable=not progress or not todo, dynamic_ncols=True)
+    bar.update(sum(iterations[t.group] for t in tasks if t not in todo))
+    if not todo:
+        bar.close()
+        return results, failures
+
+    started = not ray.is_initialized()
+    if started:
+        with warnings.catch_warnings():  # Ray forks to exec its processes, which JAX warns of
+            warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+            ray.init(address=address, include_dashboard=False, logging_level="ERROR",
+                     log_to_driver=False)
+    resources = ray.cluster_resources()
+    say(f"ray: {len(todo)} task(s) of {len(tasks)} ({done_before} stored) on "
+        f"{int(resources.get('CPU', 0))} CPU(s) of {len(ray.nodes())} node(s)")
+    tracker = ray.remote(num_cpus=0)(_Tracker).remote()
+    remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_task)
+    refs = {}
+    for t in todo:
+        g = groups[t.group]
+        where = f"{record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1}"
+        refs[remote.remote(g.cfg, g.points, ids[t.group], seeds, t, block, gdirs[t.group], out, where,
+                           tracker)] = t
+        record["groups"][t.group]["status"] = "queued"
+    shown = {}  # task key -> iterations counted on the bar
+    ended = {}  # task key -> its final status (a worker's last report may be older)
+    pending = list(refs)
+    try:
+        save("running")
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=len(pending), timeout=POLL)
+            reports = ray.get(tracker.get.remote())
+            for ref in ready:
+                t = refs[ref]
+                outcome = _outcome(ray, ref)
+                ended[t.key] = {**reports.get(t.key, {}), "status": "complete" if "metrics" in outcome
+                                else "failed", "iterations_done": iterations[t.group]}
+                if "metrics" in outcome:
+                    parts[t.group][t.lo] = outcome["metrics"]
+                else:
+                    err = ERRORS[outcome["error"]](outcome["message"])
+                    if all(i != t.group for i, _ in failures):
+                        failures.append((t.group, err))
+                        record["groups"][t.group]["error"] = f"{type(err).__name__}: {err}"
+                    say(f"{record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1} failed: "
+                        f"{type(err).__name__}: {err}")
+            reports.update(ended)
+            for t in tasks:
+                if t in todo and t.key in reports:
+                    count = min(reports[t.key]["iterations_done"], iterations[t.group])
+                    bar.update(max(0, count - shown.get(t.key, 0)))
+                    shown[t.key] = max(count, shown.get(t.key, 0))
+            for i in range(len(groups)):
+                if results[i] is None and all(i != j for j, _ in failures) and \
+                        len(parts[i]) == sum(t.group == i for t in tasks):
+                    results[i] = _join(parts[i], gdirs[i], groups[i], ids[i])
+                    say(f"{record['groups'][i]['dir']} complete")
+            _update_record(record, tasks, reports, results, failures, iterations)
+            save("running")
+    except BaseException:  # Ctrl-C or an error: stop the others (execute records the rest)
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        bar.close()
+        if started:
+            ray.shutdown()
+    failures.sort(key=lambda f: f[0])
+    return results, failures
+
+
+def _outcome(ray, ref) -> dict:
+    """A finished task's result; a worker's own error is raised as itself."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as err:
+        if isinstance(err.cause, Exception):
+            raise err.cause from None
+        raise
+    except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError) as err:
+        return {"error": "WorkerLost", "message": f"its worker died {MAX_RETRIES + 1} times "
+                                                  f"(Ray retries {MAX_RETRIES}): {err}"}
+
+
+def _join(parts: dict[int, dict], gdir: Path | None, group, ident) -> dict:
+    """The metrics of a group's tasks, in seed order, written as one group."""
+    if len(parts) == 1:
+        return next(iter(parts.values()))  # the task wrote the group folder itself
+    ordered = [parts[lo] for lo in sorted(parts)]
+    metrics = {k: np.concatenate([p[k] for p in ordered], axis=1) for k in ordered[0]}
+    if gdir is not None:
+        store.write_toml(gdir / "config.toml", group.cfg.model_dump(exclude={"variants"}))
+        store.write_json(gdir / "identity.json", ident)
+        store.write_npz(gdir / "metrics.npz", metrics)
+        for p in gdir.glob("seeds_*"):
+            shutil.rmtree(p)
+    return metrics
+
+
+def _update_record(record, tasks, reports, results, failures, iterations):
+    """Every group's status, iterations done (the least over its tasks) and tasks."""
+    failed = {i for i, _ in failures}
+    for i, g in enumerate(record["groups"]):
+        waiting = "complete" if results[i] is not None else "queued"
+        rows = [{"seeds": [t.lo, t.hi - 1], **reports.get(t.key, {"status": waiting})}
+                for t in tasks if t.group == i]
+        if results[i] is not None:
+            g.update(status="complete", iterations_done=iterations[i])
+        elif i in failed:
+            g["status"] = "failed"
+        else:
+            g.update(status="running" if any(r["status"] != "queued" for r in rows) else "queued",
+                     iterations_done=min(r.get("iterations_done", 0) for r in rows))
+        g["tasks"] = rows
+
+
+__all__ = ["MAX_RETRIES", "Task", "WorkerLost", "WorkerMismatch", "run_groups", "tasks_of"]
