@@ -34,7 +34,7 @@ GRID = {"samples_per_iteration": [8, 10, 12, 14]}  # four compiled groups
 
 @pytest.fixture(scope="module")
 def cluster():
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    distributed.init(num_cpus=2)
     yield
     ray.shutdown()
 

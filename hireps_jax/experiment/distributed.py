@@ -121,6 +121,16 @@ def _task(cfg, points, ident, seeds, task: Task, block, gdir, run_dir, where, tr
     return {"metrics": metrics}
 
 
+def init(address: str | None = None, **kwargs):
+    """ray.init for a sweep: join the cluster at `address`, or start a local one
+    (kwargs such as num_cpus go to ray.init)."""
+    ray = _ray()
+    with warnings.catch_warnings():  # Ray forks to exec its processes, which JAX warns of
+        warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+        return ray.init(address=address, include_dashboard=False, logging_level="ERROR",
+                        log_to_driver=False, **kwargs)
+
+
 def _ray():
     try:
         import ray
@@ -167,10 +177,7 @@ def run_groups(groups, ids, seeds, block, out, progress, say, record, save, addr
 
     started = not ray.is_initialized()
     if started:
-        with warnings.catch_warnings():  # Ray forks to exec its processes, which JAX warns of
-            warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-            ray.init(address=address, include_dashboard=False, logging_level="ERROR",
-                     log_to_driver=False)
+        init(address)
     resources = ray.cluster_resources()
     say(f"ray: {len(todo)} task(s) of {len(tasks)} ({done_before} stored) on "
         f"{int(resources.get('CPU', 0))} CPU(s) of {len(ray.nodes())} node(s)")
@@ -275,4 +282,4 @@ def _update_record(record, tasks, reports, results, failures, iterations):
         g["tasks"] = rows
 
 
-__all__ = ["MAX_RETRIES", "Task", "WorkerLost", "WorkerMismatch", "run_groups", "tasks_of"]
+__all__ = ["MAX_RETRIES", "Task", "init", "WorkerLost", "WorkerMismatch", "run_groups", "tasks_of"]
