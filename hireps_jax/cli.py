@@ -31,7 +31,8 @@ BACKEND = typer.Option(help="local: the groups one after another in this process
 ADDRESS = typer.Option(help="--backend ray: the cluster to join (e.g. auto, or ray://HOST:10001; "
                             "default: start a local one on this machine's cores)")
 SEEDS_PER_TASK = typer.Option(min=1, help="--backend ray: split each group's seeds into tasks of "
-                                          "this many (default: one task a group)")
+                                          "this many (default: one task a group, or parts of at "
+                                          "least 8 seeds where groups are fewer than CPUs)")
 
 
 class Backend(str, enum.Enum):

@@ -144,3 +144,21 @@ def test_ray_options_need_the_ray_backend(tmp_path):
         execute(tmp_path, "run", seeds_per_task=2)
     with pytest.raises(ValueError, match="backend 'spark'"):
         execute(tmp_path, "run", backend="spark")
+
+
+def test_automatic_split_gives_every_cpu_a_task_and_a_stored_split_is_kept(tmp_path):
+    whole = distributed.tasks_of(4, 100, None, cpus=2)  # more groups than CPUs: a task a group
+    assert [(t.group, t.lo, t.hi, t.whole) for t in whole] == [(g, 0, 100, True) for g in range(4)]
+    auto = distributed.tasks_of(1, 100, None, cpus=32)  # 32 CPUs, one group: parts of 8 seeds
+    assert [(t.lo, t.hi) for t in auto][:2] == [(0, 8), (8, 16)] and auto[-1].hi == 100
+    assert len(auto) == 13 and not any(t.whole for t in auto)
+    assert [(t.lo, t.hi) for t in distributed.tasks_of(2, 100, None, cpus=4)][:2] == [(0, 50), (50, 100)]
+    gdir = tmp_path / "group_000"
+    for lo, hi in [(0, 29), (30, 99)]:  # an earlier invocation's parts: resumed as they are
+        (gdir / f"seeds_{lo:05d}-{hi:05d}").mkdir(parents=True)
+    kept = distributed.tasks_of(1, 100, 10, cpus=2, gdirs=[gdir])
+    assert [(t.lo, t.hi) for t in kept] == [(0, 30), (30, 100)]
+    assert kept[0].folder(gdir) == gdir / "seeds_00000-00029"
+    assert distributed.stored_split(gdir, 101) is None  # does not tile the seeds: not kept
+    with pytest.raises(ValueError, match="seeds_per_task"):
+        distributed.tasks_of(1, 10, 0)

@@ -40,6 +40,7 @@ import numpy as np
 from hireps_jax.experiment import build, store, sweep
 
 MAX_RETRIES = 3  # Ray's retries of a task whose worker process died
+MIN_SEEDS_PER_TASK = 8  # the automatic split's smallest part (each task compiles its group)
 POLL = 0.2  # seconds between the driver's looks at the tasks' progress
 
 
@@ -72,13 +73,38 @@ class Task:
         return ident if self.whole else {**ident, "task_seeds": [self.lo, self.hi]}
 
 
-def tasks_of(n_groups: int, seeds: int, seeds_per_task: int | None) -> list[Task]:
-    """Every group cut into parts of `seeds_per_task` seeds (None: one task a group)."""
+def tasks_of(n_groups: int, seeds: int, seeds_per_task: int | None, cpus: int = 1,
+             gdirs: list[Path | None] | None = None) -> list[Task]:
+    """Every group cut into parts of `seeds_per_task` seeds. None: one task a group, or,
+    with fewer groups than `cpus`, parts of at least `MIN_SEEDS_PER_TASK` seeds that give
+    every CPU a task. A group folder that holds parts of an earlier invocation keeps
+    that split (so its parts resume), whatever the arguments say now."""
     if seeds_per_task is not None and seeds_per_task < 1:
         raise ValueError(f"seeds_per_task must be at least 1 (got {seeds_per_task})")
+    if seeds_per_task is None and n_groups < cpus:
+        seeds_per_task = max(MIN_SEEDS_PER_TASK, -(-seeds // -(-cpus // n_groups)))
     width = seeds if seeds_per_task is None else min(seeds_per_task, seeds)
-    bounds = [(lo, min(lo + width, seeds)) for lo in range(0, seeds, width)]
-    return [Task(g, lo, hi, len(bounds) == 1) for g in range(n_groups) for lo, hi in bounds]
+    regular = [(lo, min(lo + width, seeds)) for lo in range(0, seeds, width)]
+    tasks = []
+    for g in range(n_groups):
+        bounds = stored_split(gdirs[g], seeds) if gdirs is not None and gdirs[g] is not None else None
+        bounds = bounds or regular
+        tasks += [Task(g, lo, hi, len(bounds) == 1) for lo, hi in bounds]
+    return tasks
+
+
+def stored_split(gdir: Path, seeds: int) -> list[tuple[int, int]] | None:
+    """The (lo, hi) seed parts of group_XXX/seeds_LLLLL-HHHHH/ folders, if they tile 0..seeds-1."""
+    bounds = []
+    for p in gdir.glob("seeds_*"):
+        lo, sep, hi = p.name[len("seeds_"):].partition("-")
+        if not (sep and lo.isdigit() and hi.isdigit()):
+            return None
+        bounds.append((int(lo), int(hi) + 1))
+    bounds.sort()
+    tiles = bool(bounds) and bounds[0][0] == 0 and bounds[-1][1] == seeds and all(
+        a[1] == b[0] for a, b in zip(bounds, bounds[1:]))
+    return bounds if tiles else None
 
 
 class _Tracker:
@@ -146,10 +172,7 @@ def run_groups(groups, ids, seeds, block, out, progress, say, record, save, addr
                seeds_per_task=None):
     """`sweep.execute`'s loop on a Ray cluster: (results, [(group index, error)])."""
     ray = _ray()
-    from tqdm.auto import tqdm
-
     iterations = {i: g.cfg.iterations for i, g in enumerate(groups)}
-    tasks = tasks_of(len(groups), seeds, seeds_per_task)
     gdirs = [out / f"group_{i:03d}" if out is not None else None for i in range(len(groups))]
     parts: dict[int, dict[int, dict]] = {i: {} for i in range(len(groups))}
     results, failures = [None] * len(groups), []
@@ -161,80 +184,129 @@ def run_groups(groups, ids, seeds, block, out, progress, say, record, save, addr
             for p in gdir.glob("seeds_*"):  # left by a stop between the join and the clean-up
                 shutil.rmtree(p)
             say(f"{gdir.name} complete, reused")
-    todo = [t for t in tasks if results[t.group] is None]
-    for t in todo:
-        folder = t.folder(gdirs[t.group])
-        if not t.whole and folder is not None and (folder / "metrics.npz").exists():
-            parts[t.group][t.lo] = store.read_npz(folder / "metrics.npz")
-    todo = [t for t in todo if t.lo not in parts[t.group]]
-    done_before = len(tasks) - len(todo)
-    bar = tqdm(total=sum(iterations[t.group] for t in tasks), desc="sweep", unit="it",
-               disable=not progress or not todo, dynamic_ncols=True)
-    bar.update(sum(iterations[t.group] for t in tasks if t not in todo))
-    if not todo:
-        bar.close()
+    if all(r is not None for r in results):
         return results, failures
 
     started = not ray.is_initialized()
     if started:
         init(address)
-    resources = ray.cluster_resources()
-    say(f"ray: {len(todo)} task(s) of {len(tasks)} ({done_before} stored) on "
-        f"{int(resources.get('CPU', 0))} CPU(s) of {len(ray.nodes())} node(s)")
-    tracker = ray.remote(num_cpus=0)(_Tracker).remote()
-    remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_task)
-    refs = {}
-    for t in todo:
-        g = groups[t.group]
-        where = f"{record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1}"
-        refs[remote.remote(g.cfg, g.points, ids[t.group], seeds, t, block, gdirs[t.group], out, where,
-                           tracker)] = t
-        record["groups"][t.group]["status"] = "queued"
-    shown = {}  # task key -> iterations counted on the bar
-    ended = {}  # task key -> its final status (a worker's last report may be older)
-    pending = list(refs)
     try:
-        save("running")
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=len(pending), timeout=POLL)
-            reports = ray.get(tracker.get.remote())
-            for ref in ready:
-                t = refs[ref]
-                outcome = _outcome(ray, ref)
-                ended[t.key] = {**reports.get(t.key, {}), "status": "complete" if "metrics" in outcome
-                                else "failed", "iterations_done": iterations[t.group]}
-                if "metrics" in outcome:
-                    parts[t.group][t.lo] = outcome["metrics"]
-                else:
-                    err = ERRORS[outcome["error"]](outcome["message"])
-                    if all(i != t.group for i, _ in failures):
-                        failures.append((t.group, err))
-                        record["groups"][t.group]["error"] = f"{type(err).__name__}: {err}"
-                    say(f"{record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1} failed: "
-                        f"{type(err).__name__}: {err}")
-            reports.update(ended)
-            for t in tasks:
-                if t in todo and t.key in reports:
-                    count = min(reports[t.key]["iterations_done"], iterations[t.group])
-                    bar.update(max(0, count - shown.get(t.key, 0)))
-                    shown[t.key] = max(count, shown.get(t.key, 0))
-            for i in range(len(groups)):
-                if results[i] is None and all(i != j for j, _ in failures) and \
-                        len(parts[i]) == sum(t.group == i for t in tasks):
-                    results[i] = _join(parts[i], gdirs[i], groups[i], ids[i])
-                    say(f"{record['groups'][i]['dir']} complete")
-            _update_record(record, tasks, reports, results, failures, iterations)
-            save("running")
-    except BaseException:  # Ctrl-C or an error: stop the others (execute records the rest)
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise
+        _Drive(groups, ids, seeds, block, out, say, record, save, gdirs, iterations, parts, results,
+               failures).run(ray, seeds_per_task, progress)
     finally:
-        bar.close()
         if started:
             ray.shutdown()
     failures.sort(key=lambda f: f[0])
     return results, failures
+
+
+@dataclasses.dataclass
+class _Drive:
+    """The driver's side of one invocation: submit the tasks not stored yet, collect
+    them until none is left; `results` and `failures` fill in as they end."""
+
+    groups: list
+    ids: list
+    seeds: int
+    block: int
+    out: Path | None
+    say: object
+    record: dict
+    save: object
+    gdirs: list
+    iterations: dict
+    parts: dict  # group -> {first seed of a task: its metrics}
+    results: list
+    failures: list
+
+    def run(self, ray, seeds_per_task, progress):
+        from tqdm.auto import tqdm
+
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.tasks = tasks_of(len(self.groups), self.seeds, seeds_per_task, cpus, self.gdirs)
+        todo = self._not_stored()
+        self.say(f"ray: {len(todo)} task(s) of {len(self.tasks)} ({len(self.tasks) - len(todo)} "
+                 f"stored) on {cpus} CPU(s) of {len(ray.nodes())} node(s)")
+        tracker = ray.remote(num_cpus=0)(_Tracker).remote()
+        refs = self._submit(ray, todo, tracker)
+        bar = tqdm(total=sum(self.iterations[t.group] for t in self.tasks), desc="sweep",
+                   unit="it", disable=not progress, dynamic_ncols=True)
+        bar.update(sum(self.iterations[t.group] for t in self.tasks if t not in todo))
+        shown = {}  # task key -> iterations counted on the bar
+        ended = {}  # task key -> its final status (a worker's last report may be older)
+        pending = list(refs)
+        try:
+            while True:
+                ready, pending = (ray.wait(pending, num_returns=len(pending), timeout=POLL)
+                                  if pending else ([], []))
+                reports = ray.get(tracker.get.remote())  # after the wait: a task reports first
+                for ref in ready:
+                    ended[refs[ref].key] = self._collect(refs[ref], _outcome(ray, ref),
+                                                         reports.get(refs[ref].key, {}))
+                reports.update(ended)
+                for t in todo:
+                    count = min(reports.get(t.key, {}).get("iterations_done", 0), self.iterations[t.group])
+                    bar.update(max(0, count - shown.get(t.key, 0)))
+                    shown[t.key] = max(count, shown.get(t.key, 0))
+                self._join_finished()
+                _update_record(self.record, self.tasks, reports, self.results, self.failures,
+                               self.iterations)
+                self.save("running")
+                if not pending:
+                    break
+        except BaseException:  # Ctrl-C or an error: stop the others (execute records the rest)
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+        finally:
+            bar.close()
+
+    def _not_stored(self) -> list[Task]:
+        """The tasks to run: not of a finished group, not a part with its metrics stored."""
+        todo = []
+        for t in self.tasks:
+            folder = t.folder(self.gdirs[t.group])
+            if self.results[t.group] is not None:
+                continue
+            if not t.whole and folder is not None and (folder / "metrics.npz").exists():
+                self.parts[t.group][t.lo] = store.read_npz(folder / "metrics.npz")
+            else:
+                todo.append(t)
+        return todo
+
+    def _submit(self, ray, todo, tracker) -> dict:
+        remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_task)
+        refs = {}
+        for t in todo:
+            g, gdir = self.groups[t.group], self.gdirs[t.group]
+            where = f"{self.record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1}"
+            refs[remote.remote(g.cfg, g.points, self.ids[t.group], self.seeds, t, self.block, gdir,
+                               self.out, where, tracker)] = t
+            self.record["groups"][t.group]["status"] = "queued"
+        return refs
+
+    def _collect(self, t: Task, outcome: dict, report: dict) -> dict:
+        """Keep a finished task's metrics or its group's failure; its final status."""
+        if "metrics" in outcome:
+            self.parts[t.group][t.lo] = outcome["metrics"]
+        else:
+            err = ERRORS[outcome["error"]](outcome["message"])
+            if all(i != t.group for i, _ in self.failures):
+                self.failures.append((t.group, err))
+                self.record["groups"][t.group]["error"] = f"{type(err).__name__}: {err}"
+            self.say(f"{self.record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1} failed: "
+                     f"{type(err).__name__}: {err}")
+        return {**report, "status": "complete" if "metrics" in outcome else "failed",
+                "iterations_done": self.iterations[t.group]}
+
+    def _join_finished(self):
+        """Groups whose every task has its metrics: joined (and written) once."""
+        failed = {i for i, _ in self.failures}
+        for i, group in enumerate(self.groups):
+            n_tasks = sum(t.group == i for t in self.tasks)
+            if self.results[i] is None and i not in failed and len(self.parts[i]) == n_tasks:
+                self.results[i] = _join(self.parts[i], self.gdirs[i], group, self.ids[i])
+                self.say(f"{self.record['groups'][i]['dir']} complete")
 
 
 def _outcome(ray, ref) -> dict:
@@ -282,4 +354,5 @@ def _update_record(record, tasks, reports, results, failures, iterations):
         g["tasks"] = rows
 
 
-__all__ = ["MAX_RETRIES", "Task", "init", "WorkerLost", "WorkerMismatch", "run_groups", "tasks_of"]
+__all__ = ["MAX_RETRIES", "MIN_SEEDS_PER_TASK", "Task", "init", "WorkerLost", "WorkerMismatch", "run_groups", "stored_split",
+           "tasks_of"]
