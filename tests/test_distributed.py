@@ -80,10 +80,21 @@ def test_ray_sweep_gives_the_local_numbers_bit_for_bit(cluster, local, tmp_path)
     assert not list((tmp_path / "split").glob("group_*/seeds_*"))
 
 
-def test_killed_worker_is_retried_and_the_sweep_completes(cluster, local, tmp_path):
+def test_killed_worker_is_retried_and_the_sweep_completes(cluster, tmp_path):
+    # programs the workers have not compiled yet (other sample counts), and longer: a task
+    # is seen running while it compiles or runs
+    text, grid = BASE.replace("iterations = 6", "iterations = 100"), {"samples_per_iteration": [9, 11]}
+    local, _ = execute(tmp_path, "local", text=text, grid=grid)
     out = tmp_path / "run"
     done = {}
-    thread = threading.Thread(target=lambda: done.update(r=execute(tmp_path, "run", backend="ray")))
+
+    def sweep_in_background():
+        try:
+            done["r"] = execute(tmp_path, "run", text=text, grid=grid, backend="ray")
+        except BaseException as err:  # shown by the assertions below
+            done["error"] = err
+
+    thread = threading.Thread(target=sweep_in_background)
     thread.start()
     killed = None
     deadline = time.time() + 120
@@ -98,6 +109,7 @@ def test_killed_worker_is_retried_and_the_sweep_completes(cluster, local, tmp_pa
             os.kill(killed, signal.SIGKILL)
         time.sleep(0.05)
     thread.join(timeout=300)
+    assert "error" not in done, done.get("error")
     assert killed is not None, "no task was seen running"
     results, record = done["r"]
     assert_same(results, local)

@@ -31,7 +31,9 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import signal
 import socket
+import threading
 import warnings
 from pathlib import Path
 
@@ -107,23 +109,28 @@ def stored_split(gdir: Path, seeds: int) -> list[tuple[int, int]] | None:
     return bounds if tiles else None
 
 
-class _Tracker:
-    """Ray actor: the last status each task reported."""
+def _tracker(ray):
+    """A started Ray actor keeping the last status each task reported. Its class is
+    made here, so that Ray ships it by value and its process imports neither jax nor
+    hireps_jax (a second or more of start-up before the first report)."""
 
-    def __init__(self):
-        self.status = {}
+    class Tracker:
+        def __init__(self):
+            self.status = {}
 
-    def update(self, key, status):
-        self.status[key] = status
+        def update(self, key, status):
+            self.status[key] = status
 
-    def get(self):
-        return dict(self.status)
+        def get(self):
+            return dict(self.status)
+
+    tracker = ray.remote(num_cpus=0)(Tracker).remote()
+    ray.get(tracker.get.remote())  # up before any task reports
+    return tracker
 
 
 def _task(cfg, points, ident, seeds, task: Task, block, gdir, run_dir, where, tracker):
     """One task on a worker: rebuild the group, check the identity, run its seeds."""
-    import ray
-
     host = socket.gethostname()
     if run_dir is not None and not (Path(run_dir) / "record.json").exists():
         raise WorkerMismatch(f"{where}: the worker on {host} does not see the run folder {run_dir} "
@@ -134,27 +141,33 @@ def _task(cfg, points, ident, seeds, task: Task, block, gdir, run_dir, where, tr
         raise WorkerMismatch(f"{where}: the worker on {host} would compute other numbers than this "
                              f"run's identity (run → worker): {'; '.join(diff[:8])}")
     status = {"status": "running", "iterations_done": 0}
+    worker = {"host": host, "pid": os.getpid()}
 
-    def report():
-        ray.get(tracker.update.remote(task.key, {**status, "host": host, "pid": os.getpid()}))
+    def report():  # not waited for: a task blocked in ray.get lends its CPU to another task
+        tracker.update.remote(task.key, {**status, **worker})
 
     report()
     try:
         metrics = sweep._run_group(group, task.identity(ident), np.arange(task.lo, task.hi), block,
                                    task.folder(gdir), False, where, lambda _: None, status, report)
     except sweep.GROUP_ERRORS as err:
-        return {"error": type(err).__name__, "message": str(err)}
-    return {"metrics": metrics}
+        return {"error": type(err).__name__, "message": str(err), **worker}
+    return {"metrics": metrics, **worker}
 
 
 def init(address: str | None = None, **kwargs):
     """ray.init for a sweep: join the cluster at `address`, or start a local one
     (kwargs such as num_cpus go to ray.init)."""
     ray = _ray()
+    main = threading.current_thread() is threading.main_thread()
+    term = signal.getsignal(signal.SIGTERM) if main else None
     with warnings.catch_warnings():  # Ray forks to exec its processes, which JAX warns of
         warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-        return ray.init(address=address, include_dashboard=False, logging_level="ERROR",
-                        log_to_driver=False, **kwargs)
+        context = ray.init(address=address, include_dashboard=False, logging_level="ERROR",
+                           log_to_driver=False, **kwargs)
+    if term is not None:  # Ray's own SIGTERM handler ends the driver at once: keep ours
+        signal.signal(signal.SIGTERM, term)  # (hireps: SIGTERM stops like Ctrl-C)
+    return context
 
 
 def _ray():
@@ -227,19 +240,22 @@ class _Drive:
         todo = self._not_stored()
         self.say(f"ray: {len(todo)} task(s) of {len(self.tasks)} ({len(self.tasks) - len(todo)} "
                  f"stored) on {cpus} CPU(s) of {len(ray.nodes())} node(s)")
-        tracker = ray.remote(num_cpus=0)(_Tracker).remote()
+        tracker = _tracker(ray)
         refs = self._submit(ray, todo, tracker)
         bar = tqdm(total=sum(self.iterations[t.group] for t in self.tasks), desc="sweep",
                    unit="it", disable=not progress, dynamic_ncols=True)
         bar.update(sum(self.iterations[t.group] for t in self.tasks if t not in todo))
         shown = {}  # task key -> iterations counted on the bar
         ended = {}  # task key -> its final status (a worker's last report may be older)
+        reports, probe = {}, tracker.get.remote()
         pending = list(refs)
         try:
             while True:
                 ready, pending = (ray.wait(pending, num_returns=len(pending), timeout=POLL)
                                   if pending else ([], []))
-                reports = ray.get(tracker.get.remote())  # after the wait: a task reports first
+                if ray.wait([probe], timeout=0)[0]:  # reports as they come, never waited for
+                    reports, probe = ray.get(probe), tracker.get.remote()
+                reports = dict(reports)
                 for ref in ready:
                     ended[refs[ref].key] = self._collect(refs[ref], _outcome(ray, ref),
                                                          reports.get(refs[ref].key, {}))
@@ -260,6 +276,7 @@ class _Drive:
             raise
         finally:
             bar.close()
+            ray.kill(tracker)
 
     def _not_stored(self) -> list[Task]:
         """The tasks to run: not of a finished group, not a part with its metrics stored."""
@@ -297,7 +314,8 @@ class _Drive:
             self.say(f"{self.record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1} failed: "
                      f"{type(err).__name__}: {err}")
         return {**report, "status": "complete" if "metrics" in outcome else "failed",
-                "iterations_done": self.iterations[t.group]}
+                "iterations_done": self.iterations[t.group],
+                **{k: outcome[k] for k in ("host", "pid") if k in outcome}}
 
     def _join_finished(self):
         """Groups whose every task has its metrics: joined (and written) once."""
