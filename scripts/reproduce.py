@@ -1,4 +1,4 @@
-"""Run the chapter-2 experiments and regenerate docs/RESULTS.md.
+"""Run the thesis' experiments (chapters 2 to 4) and regenerate docs/RESULTS.md.
 
 Each experiment of docs/CLAIMS.md (rows bimodal, puddle, tetherball-planar,
 reaching, tetherball-arm, viapoint-seq, hockey, pendulum-inf, ball-beam) runs
@@ -74,6 +74,8 @@ EXPERIMENTS = {
     "hockey": Exp("hockey.toml"),
     "tetherball_arm": Exp("tetherball_arm.toml"),
     "options_pendulum": Exp("options_pendulum.toml"),  # chapter 3, §3.5.2
+    "arl_fivelink": Exp("arl_fivelink.toml"),  # chapter 4, §4.6.1-4.6.2
+    "arl_fivelink_pi": Exp("arl_fivelink_pi.toml"),
     # sensitivity sweeps over what the thesis leaves open (base config = bounded HiREPS)
     "bimodal_sensitivity": Exp("bimodal.toml", {
         "samples_per_iteration": [10, 20], "algorithm.min_samples_per_option": [2, 5],
@@ -768,9 +770,39 @@ def diagnose_options_imitation():
     return lines
 
 
+def diagnose_arl_fivelink():
+    """When the learning stops, and the reward model of the PI variants that fail."""
+    lines = []
+    for name in ("arl_fivelink", "arl_fivelink_pi"):
+        for lab, p in by_label(name).items():
+            r = p["metrics"]["reward_eval"]
+            reach = np.argmax(r >= r[:, -1:] - 0.05 * np.abs(r[:, -1:]), axis=1) + 1
+            lines.append(f"- {name} / {lab}: the mean policy's true reward at iterations 1, 10, 20 and the "
+                         f"last: {fmt(r[:, 0].mean())}, {fmt(r[:, min(9, r.shape[1] - 1)].mean())}, "
+                         f"{fmt(r[:, min(19, r.shape[1] - 1)].mean())}, {fmt(r[:, -1].mean())}; within 5 % "
+                         f"of its last value from iteration {per_seed_quantiles(reach)} (per-seed "
+                         "quantiles).")
+    pts = by_label("arl_fivelink_pi")
+    min_ratings = load_config("arl_fivelink_pi").arl.min_ratings
+    for lab in ("λ=1.1", "λ=1.1, not sparse", "unconstrained"):
+        m = pts[lab]["metrics"]
+        lines.append(f"- arl_fivelink_pi / {lab}: ratings per seed {per_seed_quantiles(queries(pts[lab]))}, "
+                     f"exactly arl.min_ratings = {min_ratings} (the first hyperparameter fit) in "
+                     f"{share(queries(pts[lab]) == min_ratings)}; the GP's length scale at the end "
+                     f"{per_seed_quantiles(m['gp_length'][:, -1])} (≤ 0.05: {share(m['gp_length'][:, -1] <= 0.05)}); "
+                     f"RMS error of its mean on the samples {per_seed_quantiles(m['model_error'][:, -1])}.")
+    lines.append("- Without sparse sampling the loop may rate the outcome it has just rated again (its "
+                 "acquisition stays the largest): a fit to a few ratings of one outcome has no length "
+                 "scale to find, it collapses, σ/√β falls below λ everywhere and no further rating "
+                 "is asked; the policy then follows a flat reward model. Not yet checked on the rated "
+                 "outcomes themselves (the run does not save them).")
+    return lines
+
+
 DIAGNOSES = {"puddle": diagnose_puddle, "tetherball-planar": diagnose_tetherball,
              "options-imitation": diagnose_options_imitation,
-             "options-pendulum": diagnose_options_pendulum, "pendulum-inf": diagnose_pendulum, "ball-beam": diagnose_ball_beam}
+             "options-pendulum": diagnose_options_pendulum, "pendulum-inf": diagnose_pendulum,
+             "ball-beam": diagnose_ball_beam, "arl-fivelink": diagnose_arl_fivelink}
 
 
 def check_options_pendulum():
@@ -791,6 +823,100 @@ def check_options_pendulum():
          part("end reward 4-5 − 2-3 options", mean_diff(many, few), low=0)],
         ", ".join(f"{k}: upright {share(upright(p))}" for k, p in n.items()),
         "new: options learned by REPS-weighted EM (setting = \"options\")")]
+
+
+# ---------------------------------------------------------------- chapter 4
+
+SIMILAR = 50.0  # arl: "similar reward" = final true rewards within ±50 (5 % of the 1000 scale)
+SETTLED = 20  # arl: "stops querying after convergence" = no rating asked in the last 20 iterations
+
+
+def queries(point):
+    """Per seed: ratings asked by the end of the run."""
+    return point["metrics"]["queries"][:, -1]
+
+
+def check_arl_fivelink():
+    pts = by_label("arl_fivelink")
+    afs = {k: pts[k] for k in ("PI", "EI", "GP-UCB", "GP-Hedge")}
+    rew = {k: final(p) for k, p in afs.items()}
+    asked = {k: queries(p) for k, p in afs.items()}
+    best, worst = max(rew, key=lambda k: rew[k].mean()), min(rew, key=lambda k: rew[k].mean())
+    most_other = max((k for k in asked if k != "GP-UCB"), key=lambda k: asked[k].mean())
+    fewest_other = min((k for k in asked if k != "PI"), key=lambda k: asked[k].mean())
+    table = ", ".join(f"{k}: reward {mean_diff(rew[k])}, ratings {mean_diff(asked[k])}" for k in afs)
+    epd, pi, ei, bo = pts["EPD"], pts["PI"], pts["EI"], pts["BO-direct"]
+    late = epd["metrics"]["queries_iteration"][:, -SETTLED:].sum(axis=1)
+    return [
+        Row("arl-fivelink", "§4.6.1, Fig 4.4: \"all acquisition functions reach similar reward but "
+            "differ in queries: GP-UCB asks most, PI fewest\"",
+            f"per seed, the mean policy's true reward over the last 5 of 100 iterations and the "
+            f"ratings asked by iteration 100 (λ = 1.1, sparse sampling); similar = Welch interval of "
+            f"the best − worst AF's final reward inside ±{SIMILAR:.0f}; most / fewest = Welch "
+            f"interval of GP-UCB − the next AF's ratings above 0, of the next − PI's above 0",
+            [part(f"final reward {best} − {worst}", mean_diff(rew[best], rew[worst]), -SIMILAR, SIMILAR),
+             part(f"ratings GP-UCB − {most_other}", mean_diff(asked["GP-UCB"], asked[most_other]), low=0),
+             part(f"ratings {fewest_other} − PI", mean_diff(asked[fewest_other], asked["PI"]), low=0)],
+            table, "new: chapter 4, setting = \"arl\""),
+        Row("arl-fivelink", "§4.6.1: \"BO directly on ω fails within 50 queries\" (BO on the 100 "
+            "DMP parameters, one rating an iteration)",
+            "per seed, final true reward (last 5 iterations) of BO-direct after 50 ratings against "
+            "ARL with EI (the same acquisition; ratings asked by iteration 100 in the info); holds "
+            "when the Welch interval of ARL (EI) − BO-direct lies above 0",
+            [part("final reward ARL (EI) − BO-direct", mean_diff(final(ei), final(bo)), low=0)],
+            f"BO-direct {mean_diff(final(bo))} after {mean_diff(queries(bo))} ratings; ARL (EI) "
+            f"{mean_diff(final(ei))} after {mean_diff(queries(ei))}", "new"),
+        Row("arl-fivelink", "§4.6.2, Fig 4.10: \"EPD (κ = 0.02) matches PI (λ = 1.1) in reward with "
+            "fewer queries and stops querying after convergence\"",
+            f"per seed as above; matches = Welch interval of EPD − PI final reward above "
+            f"−{SIMILAR:.0f}; fewer = Welch interval of PI − EPD ratings above 0; stops = Wilson "
+            f"interval of the share of seeds asking no rating in the last {SETTLED} iterations "
+            "above 50 %",
+            [part("final reward EPD − PI", mean_diff(final(epd), final(pi)), low=-SIMILAR),
+             part("ratings PI − EPD", mean_diff(queries(pi), queries(epd)), low=0),
+             part(f"EPD silent in the last {SETTLED} iterations", share(late == 0), low=0.5)],
+            f"EPD {mean_diff(final(epd))} after {mean_diff(queries(epd))} ratings "
+            f"({mean_diff(late)} of them in the last {SETTLED} iterations); PI {mean_diff(final(pi))} "
+            f"after {mean_diff(queries(pi))}", "new"),
+    ]
+
+
+def check_arl_fivelink_pi():
+    pts = by_label("arl_fivelink_pi")
+    lam = {x: pts[f"λ={x}"] for x in ("1.1", "1.3", "1.5", "2.0")}
+    dense, free = pts["λ=1.1, not sparse"], pts["unconstrained"]
+    cap = load_config("arl_fivelink_pi").arl.capacity
+    table = ", ".join(f"λ={k}: reward {mean_diff(final(p))}, ratings {mean_diff(queries(p))}"
+                      for k, p in {**lam, "1.1 not sparse": dense, "0, not sparse": free}.items())
+    return [
+        Row("arl-fivelink", "§4.6.1, Fig 4.5: \"λ is stable up to 1.3 and degrades at 2; λ = 1.5 "
+            "halves the queries of 1.3\" (PI)",
+            f"per seed as above; stable = Welch interval of λ=1.3 − λ=1.1 final reward above "
+            f"−{SIMILAR:.0f}; degrades = of λ=1.1 − λ=2.0 above 0; halves = ratings of λ=1.5 over "
+            "λ=1.3 (ratio of means, Welch interval of 2·(1.5) − (1.3) ratings inside ±20 % of λ=1.3's)",
+            [part("final reward λ=1.3 − λ=1.1", mean_diff(final(lam["1.3"]), final(lam["1.1"])), low=-SIMILAR),
+             part("final reward λ=1.1 − λ=2.0", mean_diff(final(lam["1.1"]), final(lam["2.0"])), low=0),
+             part("ratings 2·(λ=1.5) − (λ=1.3)", mean_diff(2 * queries(lam["1.5"]), queries(lam["1.3"])),
+                  -0.2 * queries(lam["1.3"]).mean(), 0.2 * queries(lam["1.3"]).mean())],
+            table, "new"),
+        Row("arl-fivelink", "§4.6.1, Fig 4.6: \"sparse sampling keeps the reward with fewer queries\" (PI)",
+            f"per seed as above; keeps = Welch interval of sparse − not sparse final reward above "
+            f"−{SIMILAR:.0f}; fewer = of not sparse − sparse ratings above 0",
+            [part("final reward sparse − not sparse", mean_diff(final(lam["1.1"]), final(dense)), low=-SIMILAR),
+             part("ratings not sparse − sparse", mean_diff(queries(dense), queries(lam["1.1"])), low=0)],
+            "", "new"),
+        Row("arl-fivelink", "§4.6.2, Fig 4.11: \"without the constraints PI about doubles its queries\"",
+            "per seed as above; PI with λ = 0 and no sparse sampling against λ = 1.1 with it; "
+            "about doubles = Welch interval of unconstrained − 2·constrained ratings inside ±25 % of "
+            "2·constrained's",
+            [part("ratings unconstrained − 2·(λ=1.1)", mean_diff(queries(free), 2 * queries(lam["1.1"])),
+                  -0.5 * queries(lam["1.1"]).mean(), 0.5 * queries(lam["1.1"]).mean())],
+            f"unconstrained: {mean_diff(queries(free))} ratings; the reward model's capacity "
+            f"(arl.capacity = {cap}), which ends the queries, reached by iteration "
+            f"{int(np.max(np.argmax(free['metrics']['queries'] >= cap, axis=1))) + 1} in "
+            f"{share(queries(free) >= cap)} of the seeds",
+            "new; the EPD half of the sentence (\"EPD barely changes\") is not run"),
+    ]
 
 
 def scripted_rows(name, exp, where, rows):
@@ -823,8 +949,10 @@ CHECKS = {
                                                  "§3.5.1, Figs 3.2-3.3", 4), []),
     "gridworlds": (lambda: scripted_rows("options_gridworld", "gridworlds", "§3.5.2, Figs 3.4-3.6", 9), []),
     "options-pendulum": (check_options_pendulum, ["options_pendulum"]),
+    "arl-fivelink": (lambda: check_arl_fivelink() + check_arl_fivelink_pi(),
+                     ["arl_fivelink", "arl_fivelink_pi"]),
 }
-ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4}
+ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4, "arl-fivelink": 6}
 
 
 # ---------------------------------------------------------------- sensitivity sweeps
@@ -899,6 +1027,8 @@ FIGURES = {
     "ball_beam": {"metrics": REWARD + ["reward_eval_end"], "x": "episode"},  # Fig 2.19b
     **{n: {"metrics": REWARD + ["reward_eval_end"]}  # Figs 2.16-2.18 (the claims' upright test)
        for n in ("pendulum_options", "pendulum_hold", "pendulum_kmeans", "pendulum_flat")},
+    **{n: {"metrics": REWARD + ["queries"]}  # Figs 4.4-4.6, 4.10-4.11: reward and cumulative queries
+       for n in ("arl_fivelink", "arl_fivelink_pi")},
 }
 
 MECHANISM = """\
@@ -1004,6 +1134,15 @@ def diagnoses(rows) -> list[str]:
     return out or ["(none)", ""]
 
 
+def jax_versions(records) -> str:
+    """The jax version of the runs, the others named where they differ."""
+    by = {}
+    for n, r in records.items():
+        by.setdefault(r.get("versions", {}).get("jax", "?"), []).append(n)
+    most = max(by, key=lambda v: len(by[v]))
+    return most + "".join(f" ({v} for {', '.join(ns)})" for v, ns in by.items() if v != most)
+
+
 def write_report():
     previous = previous_verdicts(DOCS / "RESULTS.md")
     rows, records = [], {}
@@ -1027,7 +1166,7 @@ def write_report():
     env = next(iter(records.values()), {})
     counts = {v: sum(r.verdict == v for r in rows) for v in (HOLDS, FAILS, UNDECIDED, NOT_RUN)}
     lines = [
-        "# Reproduction of the thesis' experiments (chapters 2 and 3)",
+        "# Reproduction of the thesis' experiments (chapters 2 to 4)",
         "",
         "Generated by `make reproduce` (`.venv/bin/python scripts/reproduce.py`) from the saved",
         "runs in `results/` (`--report` rewrites this page and its figures from them); do not",
@@ -1055,7 +1194,7 @@ def write_report():
             f"{n} for {', '.join(k for k, r in records.items() if r.get('seeds') == n)}"
             for n in sorted({r.get("seeds") for r in records.values()}, key=str)),
         f"- Commit(s): {', '.join(sorted({r.get('commit', '?') for r in records.values()}))}",
-        f"- jax {env.get('versions', {}).get('jax', '?')}, total wall time "
+        f"- jax {jax_versions(records)}, total wall time "
         f"{sum(r.get('wall_time_s', 0) for r in records.values()):.0f} s",
         "- " + ", ".join(f"{n} {v}" for v, n in counts.items()) + f" of {len(rows)} claims",
         "",
