@@ -770,6 +770,16 @@ def diagnose_options_imitation():
     return lines
 
 
+def _eta_trace(m) -> str:
+    """REPS' temperature η and KL at iterations 1, 5, 10, 20 (mean over seeds), if it has one."""
+    if "eta" not in m:
+        return ""
+    ks = [k for k in (1, 5, 10, 20) if k <= m["eta"].shape[1]]
+    eta = ", ".join(fmt(m["eta"][:, k - 1].mean()) for k in ks)
+    kl = ", ".join(fmt(m["kl"][:, k - 1].mean()) for k in ks)
+    return f"; η at iterations {', '.join(map(str, ks))}: {eta} (KL {kl})"
+
+
 def diagnose_arl_fivelink():
     """When the learning stops, and the reward model of the PI variants that fail."""
     lines = []
@@ -781,7 +791,7 @@ def diagnose_arl_fivelink():
                          f"last: {fmt(r[:, 0].mean())}, {fmt(r[:, min(9, r.shape[1] - 1)].mean())}, "
                          f"{fmt(r[:, min(19, r.shape[1] - 1)].mean())}, {fmt(r[:, -1].mean())}; within 5 % "
                          f"of its last value from iteration {per_seed_quantiles(reach)} (per-seed "
-                         "quantiles).")
+                         "quantiles)" + _eta_trace(p["metrics"]) + ".")
     pts = by_label("arl_fivelink_pi")
     min_ratings = load_config("arl_fivelink_pi").arl.min_ratings
     for lab in ("λ=1.1", "λ=1.1, not sparse", "unconstrained"):
@@ -791,6 +801,10 @@ def diagnose_arl_fivelink():
                      f"{share(queries(pts[lab]) == min_ratings)}; the GP's length scale at the end "
                      f"{per_seed_quantiles(m['gp_length'][:, -1])} (≤ 0.05: {share(m['gp_length'][:, -1] <= 0.05)}); "
                      f"RMS error of its mean on the samples {per_seed_quantiles(m['model_error'][:, -1])}.")
+    lines.append("- The KL bound binds at ε = 1 from the second iteration on while η falls "
+                 "about a hundredfold by iteration 20: the sample rewards the learned model tells "
+                 "apart become ever closer (the search distribution shrinks around one solution), "
+                 "so the learning ends where the first few updates put it.")
     lines.append("- Without sparse sampling the loop may rate the outcome it has just rated again (its "
                  "acquisition stays the largest): a fit to a few ratings of one outcome has no length "
                  "scale to find, it collapses, σ/√β falls below λ everywhere and no further rating "
