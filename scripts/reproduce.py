@@ -808,8 +808,12 @@ def diagnose_arl_fivelink():
     lines.append("- Without sparse sampling the loop may rate the outcome it has just rated again (its "
                  "acquisition stays the largest): a fit to a few ratings of one outcome has no length "
                  "scale to find, it collapses, σ/√β falls below λ everywhere and no further rating "
-                 "is asked; the policy then follows a flat reward model. Not yet checked on the rated "
-                 "outcomes themselves (the run does not save them).")
+                 "is asked; the policy then follows a flat reward model.")
+    summary = json.loads(_read(RESULTS / "arl_rated_outcomes.json") or "{}")
+    for lab, v in summary.get("variants", {}).items():  # scripts/arl_rated_outcomes.py
+        lines.append(f"  - `scripts/arl_rated_outcomes.py` ({summary['seeds']} seeds × "
+                     f"{summary['iterations']} iterations, {summary['config']}) / {lab}: ratings per "
+                     f"seed {v['ratings']}, distinct rated outcomes {v['distinct']}.")
     return lines
 
 
