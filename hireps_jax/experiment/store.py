@@ -7,6 +7,8 @@
       group_000/identity.json  everything that determines its numbers (see sweep.identity)
       group_000/metrics.npz    metrics (P, S, T, ...) for the group's sweep points
       group_000/checkpoint.npz while running: carry + metrics so far, with the identity
+      group_000/seeds_LLLLL-HHHHH/  the ray backend's seed parts of a split group (the
+                               same files), until joined into group_000/metrics.npz
       learning_curves.png      mean ± std over seeds
 
 Every file is written to a temporary file in the same folder and renamed, with
