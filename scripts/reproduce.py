@@ -76,6 +76,7 @@ EXPERIMENTS = {
     "options_pendulum": Exp("options_pendulum.toml"),  # chapter 3, §3.5.2
     "arl_fivelink": Exp("arl_fivelink.toml"),  # chapter 4, §4.6.1-4.6.2
     "arl_fivelink_pi": Exp("arl_fivelink_pi.toml"),
+    "arl_fivelink_epd": Exp("arl_fivelink_epd.toml"),
     # sensitivity sweeps over what the thesis leaves open (base config = bounded HiREPS)
     "bimodal_sensitivity": Exp("bimodal.toml", {
         "samples_per_iteration": [10, 20], "algorithm.min_samples_per_option": [2, 5],
@@ -899,6 +900,26 @@ def check_arl_fivelink():
     ]
 
 
+def check_arl_fivelink_epd():
+    pts = by_label("arl_fivelink_epd")
+    modes = {k: pts[k] for k in ("sigma points", "UCB", "LCB", "10 draws") if k in pts}
+    asked = {k: queries(p) for k, p in modes.items()}
+    claimed = max(("sigma points", "LCB"), key=lambda k: asked[k].mean())
+    other = min(("UCB", "10 draws"), key=lambda k: asked[k].mean())
+    failed = [f"{g['dir']} [{', '.join(q['label'] for q in g['points'])}] failed: {g.get('error', '?')}"
+              for g in store.load_run_record(RESULTS / "arl_fivelink_epd")["groups"]
+              if g["status"] == "failed"]
+    table = ", ".join(f"{k}: reward {mean_diff(final(p))}, ratings {mean_diff(asked[k])}"
+                      for k, p in modes.items())
+    return [Row(
+        "arl-fivelink", "§4.6.2, Fig 4.12: \"EPD sigma points and LCB need the fewest queries\" (the "
+        "expectation over the unknown rating: sigma points without the mean, μ + σ, μ − σ, 10 draws)",
+        "per seed as above, κ = 0.02; holds when the Welch interval of the ratings of the fewer-asking "
+        "of UCB and 10 draws minus those of the more-asking of sigma points and LCB lies above 0",
+        [part(f"ratings {other} − {claimed}", mean_diff(asked[other], asked[claimed]), low=0)],
+        "; ".join([table, *failed]), "new")]
+
+
 def check_arl_fivelink_pi():
     pts = by_label("arl_fivelink_pi")
     lam = {x: pts[f"λ={x}"] for x in ("1.1", "1.3", "1.5", "2.0")}
@@ -969,6 +990,7 @@ CHECKS = {
     "options-pendulum": (check_options_pendulum, ["options_pendulum"]),
     "arl-fivelink": (lambda: check_arl_fivelink() + check_arl_fivelink_pi(),
                      ["arl_fivelink", "arl_fivelink_pi"]),
+    "arl-fivelink-epd": (check_arl_fivelink_epd, ["arl_fivelink_epd"]),
 }
 ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4, "arl-fivelink": 6}
 
@@ -1046,7 +1068,7 @@ FIGURES = {
     **{n: {"metrics": REWARD + ["reward_eval_end"]}  # Figs 2.16-2.18 (the claims' upright test)
        for n in ("pendulum_options", "pendulum_hold", "pendulum_kmeans", "pendulum_flat")},
     **{n: {"metrics": REWARD + ["queries"]}  # Figs 4.4-4.6, 4.10-4.11: reward and cumulative queries
-       for n in ("arl_fivelink", "arl_fivelink_pi")},
+       for n in ("arl_fivelink", "arl_fivelink_pi", "arl_fivelink_epd")},
 }
 
 MECHANISM = """\
@@ -1117,10 +1139,16 @@ def _read(path: Path) -> str:
     return path.read_text() if path.exists() else ""
 
 
+# runs whose checks use the groups that completed; a failed group is named in its row
+KEEPS_FAILED_GROUPS = {"arl_fivelink_epd"}
+
+
 def complete(name):
-    """The run's record says the whole run (every group) is complete."""
+    """The run's record says the whole run (every group) is complete, or, for
+    `KEEPS_FAILED_GROUPS`, that it ended with some groups failed."""
     text = _read(RESULTS / name / "record.json")
-    return bool(text) and json.loads(text).get("status") == "complete"
+    status = json.loads(text).get("status") if text else None
+    return status == "complete" or (name in KEEPS_FAILED_GROUPS and status == "failed")
 
 
 def solver_traces(names) -> list[str]:

@@ -41,6 +41,10 @@ def main(argv=None):
     width = max([10] + [len(p["label"]) for g in rec["groups"] for p in g["points"]])
     print(f"{'variant':{width}s} {'iteration':>9s} {'reward of the mean policy':>31s} {'ratings so far':>30s}")
     for g in rec["groups"]:
+        if not (args.run / g["dir"] / "metrics.npz").exists():
+            print(f"{g['dir']} [{', '.join(p['label'] for p in g['points'])}]: {g['status']}"
+                  + (f": {g['error']}" if g.get("error") else ""))
+            continue
         m = store.read_npz(args.run / g["dir"] / "metrics.npz")
         per_iteration = g["identity"]["config"]["samples_per_iteration"]
         for p, point in enumerate(g["points"]):

@@ -291,3 +291,13 @@ def test_plain_episodic_run_loads_neither_jaxopt_nor_mjx(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]"
     assert "Warning" not in proc.stderr, proc.stderr
+
+
+def test_commit_override_names_the_code_that_ran(monkeypatch):
+    """An installed copy run from another tree records $HIREPS_JAX_COMMIT, not that tree's git
+    metadata; without it, the checkout's commit."""
+    monkeypatch.setenv("HIREPS_JAX_COMMIT", "abc1234")
+    assert store.git_commit() == "abc1234"
+    monkeypatch.delenv("HIREPS_JAX_COMMIT")
+    assert store.git_commit().split("-")[0] == subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()

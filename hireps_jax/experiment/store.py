@@ -205,8 +205,11 @@ def package_versions() -> dict[str, str | None]:
 
 
 def git_commit() -> str:
-    """The checkout's short commit (+"-dirty"); outside a git checkout (a copied
-    tree), $HIREPS_JAX_COMMIT if set, else "unknown"."""
+    """$HIREPS_JAX_COMMIT if set (an installed copy run from another tree, whose git
+    metadata would name the wrong commit), else the checkout's short commit
+    (+"-dirty"), else "unknown"."""
+    if os.environ.get("HIREPS_JAX_COMMIT"):
+        return os.environ["HIREPS_JAX_COMMIT"]
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
@@ -218,7 +221,7 @@ def git_commit() -> str:
         ).stdout.strip()
         return out.stdout.strip() + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("HIREPS_JAX_COMMIT", "unknown")
+        return "unknown"
 
 
 def cpu_model() -> str:
