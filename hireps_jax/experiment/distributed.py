@@ -190,13 +190,8 @@ def run_groups(groups, ids, seeds, block, out, progress, say, record, save, addr
     parts: dict[int, dict[int, dict]] = {i: {} for i in range(len(groups))}
     results, failures = [None] * len(groups), []
     for i, gdir in enumerate(gdirs):  # groups finished before: read, as `local` does
-        if gdir is not None and (gdir / "metrics.npz").exists():
-            results[i] = store.read_npz(gdir / "metrics.npz")
-            record["groups"][i].update(status="complete", iterations_done=iterations[i])
-            (gdir / "checkpoint.npz").unlink(missing_ok=True)
-            for p in gdir.glob("seeds_*"):  # left by a stop between the join and the clean-up
-                shutil.rmtree(p)
-            say(f"{gdir.name} complete, reused")
+        results[i] = sweep.reuse_stored(gdir, record["groups"][i], iterations[i], say,
+                                        [p.label for p in groups[i].points])
     if all(r is not None for r in results):
         return results, failures
 
@@ -247,7 +242,7 @@ class _Drive:
         bar.update(sum(self.iterations[t.group] for t in self.tasks if t not in todo))
         shown = {}  # task key -> iterations counted on the bar
         ended = {}  # task key -> its final status (a worker's last report may be older)
-        reports, probe = {}, tracker.get.remote()
+        reports, probe, written = {}, tracker.get.remote(), None
         pending = list(refs)
         try:
             while True:
@@ -267,7 +262,10 @@ class _Drive:
                 self._join_finished()
                 _update_record(self.record, self.tasks, reports, self.results, self.failures,
                                self.iterations)
-                self.save("running")
+                now = store.canonical(self.record["groups"])
+                if now != written:  # record.json only when something changed (it is fsynced)
+                    self.save("running")
+                    written = now
                 if not pending:
                     break
         except BaseException:  # Ctrl-C or an error: stop the others (execute records the rest)
@@ -307,12 +305,9 @@ class _Drive:
         if "metrics" in outcome:
             self.parts[t.group][t.lo] = outcome["metrics"]
         else:
-            err = ERRORS[outcome["error"]](outcome["message"])
-            if all(i != t.group for i, _ in self.failures):
-                self.failures.append((t.group, err))
-                self.record["groups"][t.group]["error"] = f"{type(err).__name__}: {err}"
-            self.say(f"{self.record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1} failed: "
-                     f"{type(err).__name__}: {err}")
+            sweep.record_failure(self.record, self.failures, t.group,
+                                 ERRORS[outcome["error"]](outcome["message"]), self.say,
+                                 f"{self.record['groups'][t.group]['dir']} seeds {t.lo}-{t.hi - 1}")
         return {**report, "status": "complete" if "metrics" in outcome else "failed",
                 "iterations_done": self.iterations[t.group],
                 **{k: outcome[k] for k in ("host", "pid") if k in outcome}}
@@ -347,8 +342,7 @@ def _join(parts: dict[int, dict], gdir: Path | None, group, ident) -> dict:
     ordered = [parts[lo] for lo in sorted(parts)]
     metrics = {k: np.concatenate([p[k] for p in ordered], axis=1) for k in ordered[0]}
     if gdir is not None:
-        store.write_toml(gdir / "config.toml", group.cfg.model_dump(exclude={"variants"}))
-        store.write_json(gdir / "identity.json", ident)
+        sweep.write_group_files(gdir, group.cfg, ident)
         store.write_npz(gdir / "metrics.npz", metrics)
         for p in gdir.glob("seeds_*"):
             shutil.rmtree(p)
@@ -372,5 +366,5 @@ def _update_record(record, tasks, reports, results, failures, iterations):
         g["tasks"] = rows
 
 
-__all__ = ["MAX_RETRIES", "MIN_SEEDS_PER_TASK", "Task", "init", "WorkerLost", "WorkerMismatch", "run_groups", "stored_split",
-           "tasks_of"]
+__all__ = ["MAX_RETRIES", "MIN_SEEDS_PER_TASK", "Task", "WorkerLost", "WorkerMismatch", "init",
+           "run_groups", "stored_split", "tasks_of"]

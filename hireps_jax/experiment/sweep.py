@@ -225,11 +225,9 @@ def _run_local(groups, ids, seeds, block, out, progress, say, record, save):
             results.append(_run_group(group, ids[i], np.arange(seeds), block, gdir, progress, where,
                                       say, record["groups"][i], lambda: save("running")))
         except GROUP_ERRORS as err:
-            record["groups"][i].update(status="failed", error=f"{type(err).__name__}: {err}")
+            record_failure(record, failures, i, err, say, gdir.name if gdir is not None else where)
             save("running")
-            say(f"{gdir.name if gdir is not None else where} failed: {type(err).__name__}: {err}")
             results.append(None)
-            failures.append((i, err))
     return results, failures
 
 
@@ -311,20 +309,16 @@ def _run_group(group: Group, ident: dict, seed_ids, block: int, gdir: Path | Non
     labels = [p.label for p in group.points]
     exp = group.experiment
     name = gdir.name if gdir is not None else where
-    if gdir is not None and (gdir / "metrics.npz").exists():
-        if progress:
-            say(f"{name} [{', '.join(labels)}] complete, reused")
-        status.update(status="complete", iterations_done=cfg.iterations)
-        (gdir / "checkpoint.npz").unlink(missing_ok=True)  # left by a kill after the last write
-        return store.read_npz(gdir / "metrics.npz")
+    stored = reuse_stored(gdir, status, cfg.iterations, say if progress else lambda _: None, labels)
+    if stored is not None:
+        return stored
     carry, start, done = None, 0, {}
     ckpt = gdir / "checkpoint.npz" if gdir is not None else None
     if ckpt is not None and ckpt.exists():
         one = jax.eval_shape(lambda: exp.init(0, group.points[0].hp))
         start, carry, done = store.load_checkpoint(ckpt, jax.tree.structure(one), ident)
     if gdir is not None:
-        store.write_toml(gdir / "config.toml", cfg.model_dump(exclude={"variants"}))
-        store.write_json(gdir / "identity.json", ident)
+        write_group_files(gdir, cfg, ident)
     status.update(status="running", iterations_done=start)
     if progress:
         head = f"resumes at iteration {start}" if start else "starts"
@@ -347,6 +341,34 @@ def _run_group(group: Group, ident: dict, seed_ids, block: int, gdir: Path | Non
         ckpt.unlink(missing_ok=True)
     status.update(status="complete", iterations_done=cfg.iterations)
     return metrics
+
+
+def reuse_stored(gdir: Path | None, status: dict, iterations: int, say, labels) -> dict | None:
+    """The metrics of a group (or seed part) finished before, marked complete, with what
+    a kill after its last write left behind removed; None if it has none."""
+    if gdir is None or not (gdir / "metrics.npz").exists():
+        return None
+    say(f"{gdir.name} [{', '.join(labels)}] complete, reused")
+    status.update(status="complete", iterations_done=iterations)
+    (gdir / "checkpoint.npz").unlink(missing_ok=True)
+    for part in gdir.glob("seeds_*"):  # the ray backend's parts, already joined
+        shutil.rmtree(part)
+    return store.read_npz(gdir / "metrics.npz")
+
+
+def write_group_files(gdir: Path, cfg: config.ExperimentConfig, ident: dict) -> None:
+    """A group folder's resolved config and identity."""
+    store.write_toml(gdir / "config.toml", cfg.model_dump(exclude={"variants"}))
+    store.write_json(gdir / "identity.json", ident)
+
+
+def record_failure(record: dict, failures: list, i: int, err: Exception, say, where: str) -> None:
+    """Group i failed for a numerical reason: in the record (the first error of a group
+    counts) and said; the other groups go on."""
+    if all(j != i for j, _ in failures):
+        failures.append((i, err))
+        record["groups"][i].update(status="failed", error=f"{type(err).__name__}: {err}")
+    say(f"{where} failed: {type(err).__name__}: {err}")
 
 
 def _join(done: dict, new: dict) -> dict:
