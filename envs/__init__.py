@@ -26,11 +26,13 @@ def register_tasks() -> None:
     from .gridworld import GridWorldTask
     from .hockey import Hockey
     from .pendulum import Pendulum, TorquePendulum
+    from .pendulum_dmp import DMPPendulum
     from .puddle import PuddleWorld
     from .reaching import PlanarReaching
     from .tetherball import PlanarTetherball
     from .tetherball_arm import TetherballArm
     from .viapoint import ViaPointEpisodic, ViaPointSequencing
+    from .viapoint_dmp import ViaPointDMP
 
     register("bimodal", BimodalBandit)
     register("quadratic", QuadraticBandit)
@@ -47,7 +49,9 @@ def register_tasks() -> None:
     register("hockey", Hockey)
     register("sequence-as-episode", SequenceAsEpisode)
     register("gridworld", GridWorldTask)
-    register("fivelink", FiveLinkReaching)  # chapter 4 (§4.6.1): outcomes for reward learning  # chapter 3 (§3.5.2), tabular: setting = "options"
+    register("fivelink", FiveLinkReaching)  # chapter 4 (§4.6.1): outcomes for reward learning
+    register("viapoint-dmp", ViaPointDMP)  # chapter 4 (§4.6.1, Table 4.2, Fig 4.9)
+    register("pendulum-dmp", DMPPendulum)  # chapter 4 (§4.6.2, Fig 4.14)
 
 
 __all__ = ["ASSETS", "register_tasks"]

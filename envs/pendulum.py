@@ -142,7 +142,7 @@ class Pendulum(StepTask):
     def control_reward(self, env: SimState) -> jax.Array:
         return 500.0 - 500.0 * jnp.abs(wrap_angle(env.qpos[0])) - 10.0 * jnp.abs(env.qvel[0])
 
-    def _advance(self, env: SimState, torque: jax.Array) -> SimState:
+    def advance(self, env: SimState, torque: jax.Array) -> SimState:
         """One control step with the torque held."""
         sim = self.simulator
         if sim is not None:
@@ -171,7 +171,7 @@ class Pendulum(StepTask):
                 self.kp * (target - env.qpos[0]) - self.kd * env.qvel[0],
                 -self.max_torque, self.max_torque,
             )
-            env = self._advance(env, torque)
+            env = self.advance(env, torque)
             return env, self.control_reward(env)
 
         env, rewards = jax.lax.scan(control, env, None, length=self.d)
@@ -207,7 +207,7 @@ class TorquePendulum(Pendulum):
 
     def step(self, key, task_state, env, action):
         del key, task_state
-        env = self._advance(env, jnp.clip(action[0], -self.max_torque, self.max_torque))
+        env = self.advance(env, jnp.clip(action[0], -self.max_torque, self.max_torque))
         return env, self.control_reward(env)
 
 

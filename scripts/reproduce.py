@@ -77,6 +77,9 @@ EXPERIMENTS = {
     "arl_fivelink": Exp("arl_fivelink.toml"),  # chapter 4, §4.6.1-4.6.2
     "arl_fivelink_pi": Exp("arl_fivelink_pi.toml"),
     "arl_fivelink_epd": Exp("arl_fivelink_epd.toml"),
+    "arl_viapoint": Exp("arl_viapoint.toml"),  # Table 4.2
+    "arl_viapoint_bpg": Exp("arl_viapoint_bpg.toml"),  # Fig 4.9
+    "arl_pendulum": Exp("arl_pendulum.toml"),  # Fig 4.14
     # sensitivity sweeps over what the thesis leaves open (base config = bounded HiREPS)
     "bimodal_sensitivity": Exp("bimodal.toml", {
         "samples_per_iteration": [10, 20], "algorithm.min_samples_per_option": [2, 5],
@@ -958,6 +961,98 @@ def check_arl_fivelink_pi():
     ]
 
 
+# Table 4.2 as printed: mean ± std of the best policy after 5 / 10 / 20 user interactions
+TABLE_4_2 = {("ARL", 1): ("995 ± 2.48", "999 ± 0.25", "999 ± 0.25"),
+             ("IRL", 1): ("983 ± 3.31", "977 ± 6.33", "984 ± 3.04"),
+             ("ARL", 2): ("970 ± 13.1", "998 ± 1.13", "999 ± 0.17"),
+             ("IRL", 2): ("994 ± 1.88", "996 ± 0.476", "996 ± 0.56")}
+UIS = (5, 10, 20)
+COMPETITIVE = 25.0  # Table 4.2: ARL "competitive" with IRL = at most 25 below (the table's own worst gap is 24)
+
+
+def best(point):
+    """Per seed: the best true reward of the mean policy over the run."""
+    return np.max(point["metrics"]["reward_eval"], axis=1)
+
+
+def check_arl_viapoint():
+    pts = by_label("arl_viapoint")
+    rows = []
+    for vp in (1, 2):
+        cells = {(m, k): best(pts[f"{m} {vp}VP {k}"]) for m in ("ARL", "IRL") for k in UIS}
+        table = "; ".join(
+            f"{m} {vp}VP: " + ", ".join(f"{k} UIs {cells[m, k].mean():.1f} ± {cells[m, k].std(ddof=1):.2g} "
+                                        f"(thesis {TABLE_4_2[m, vp][i]})" for i, k in enumerate(UIS))
+            for m in ("ARL", "IRL"))
+        rated = ", ".join(f"{k}: {mean_diff(queries(pts[f'ARL {vp}VP {k}']))}" for k in UIS)
+        quiet = pts.get(f"ARL {vp}VP 20, sd 2")
+        if quiet is not None:
+            rated += f"; diagnosis, 20 ratings of an expert with sd 2: best {mean_diff(best(quiet))}"
+        rows.append(Row(
+            "arl-irl", f"§4.6.1, Table 4.2 ({vp} via point{'s' if vp > 1 else ''}): \"our approach yields "
+            "competitive results while not requiring access to demonstrations\" (ARL from ratings against "
+            "MaxEnt IRL from imperfect demonstrations)",
+            "per seed, the best true reward of the mean policy over 100 iterations given a budget of 5, 10 "
+            "or 20 user interactions (ARL: the GP holds at most that many ratings of the noisy expert, "
+            "sd 20, PI λ = 1.1; IRL: that many demonstrations ≤ 0.1 from each via point); competitive = "
+            f"Welch interval of ARL − IRL above −{COMPETITIVE:.0f} at each budget",
+            [part(f"best ARL − IRL, {k} UIs", mean_diff(cells["ARL", k], cells["IRL", k]), low=-COMPETITIVE)
+             for k in UIS],
+            f"{table}; ratings asked per budget {rated}", "new: `configs/arl_viapoint.toml`"))
+    return rows
+
+
+def check_arl_bpg():
+    pts = by_label("arl_viapoint_bpg")
+    learners = {k: pts[k] for k in ("REPS", "BPG")}
+    table = ", ".join(f"{k}: reward {mean_diff(at(p, 'reward_eval', 1))} → {mean_diff(final(p))} after "
+                      f"{mean_diff(queries(p))} ratings" for k, p in learners.items())
+    return [Row(
+        "arl-bpg", "§4.6.1, Fig 4.9: \"both methods were able to learn the task in combination with our "
+        "approach\" (REPS and Bayesian Policy Gradient as ARL's policy learner, one via point)",
+        "per seed, the mean policy's true reward over the last 5 of 100 iterations (GP on the noisy "
+        f"expert's ratings, sd 20, PI λ = 1.1); learns = Welch interval above {1000 - SIMILAR:.0f} "
+        f"(within {SIMILAR:.0f} of the optimum 1000; the straight line scores 889) for each learner",
+        [part(f"final reward {k}", mean_diff(final(p)), low=1000 - SIMILAR) for k, p in learners.items()],
+        f"{table}; REPS − BPG {mean_diff(final(learners['REPS']), final(learners['BPG']))}",
+        "new: `configs/arl_viapoint_bpg.toml`")]
+
+
+def swing_directions(point, task, k=None):
+    """Per seed: the swing-up directions (+1 / -1) held by the active options' means at
+    iteration k (default the last), an option counting when its mean policy ends
+    within π/2 of upright."""
+    k = k or point["metrics"]["option_mean"].shape[1]
+    means, active = at(point, "option_mean", k), at(point, "option_active", k)  # (S, O, D), (S, O)
+    ends = np.asarray(jax.jit(jax.vmap(jax.vmap(lambda a: task.angles(task.clip(a))[-1])))(means))
+    up = active & (np.cos(ends + np.pi) > 0)
+    return [set(np.sign(ends[s][up[s]]).astype(int)) for s in range(len(ends))]
+
+
+def check_arl_pendulum():
+    pts = by_label("arl_pendulum")
+    epd, pi = pts["EPD"], pts["PI"]
+    task = registry.make("pendulum-dmp")
+    dirs = {k: swing_directions(p, task) for k, p in (("EPD", epd), ("PI", pi))}
+    both = np.array([d == {-1, 1} for k in dirs for d in dirs[k]])
+    runs = {sign: sum(sign in d for k in dirs for d in dirs[k]) for sign in (1, -1)}
+    return [Row(
+        "arl-pendulum", "§4.6.2, Fig 4.14: \"EPD has slightly better performance and requires less than "
+        "half the number of user inputs that PI requires\"; \"HiREPS allowed the agent to learn both "
+        "swing-ups, clockwise and counter-clockwise\" (EPD κ = 0.001, PI λ = 1.1, HiREPS from 100 options)",
+        "per seed, the mean policy's true reward φ1 over the last 5 of 100 iterations and the ratings asked "
+        "by iteration 100; better = Welch interval of EPD − PI reward above 0; less than half = Welch "
+        "interval of 2·EPD − PI ratings below 0; both swing-ups = Wilson interval of the share of runs "
+        "(EPD and PI together) whose active options at the end swing up both ways above 50 %",
+        [part("final φ1 EPD − PI", mean_diff(final(epd), final(pi)), low=0),
+         part("ratings 2·EPD − PI", mean_diff(2 * queries(epd), queries(pi)), high=0),
+         part("runs holding both swing-ups", share(both), low=0.5)],
+        f"EPD φ1 {mean_diff(final(epd))} after {mean_diff(queries(epd))} ratings, PI {mean_diff(final(pi))} "
+        f"after {mean_diff(queries(pi))}; runs ending with a swing-up to +π / to −π among their "
+        f"options: {runs[1]} / {runs[-1]} of {len(both)}",
+        "new: `configs/arl_pendulum.toml`")]
+
+
 def scripted_rows(name, exp, where, rows):
     """The claims of a scripted experiment (`SCRIPTED`) as its script checked them, from
     its summary.json; `rows` "not run" rows when there is none."""
@@ -991,8 +1086,12 @@ CHECKS = {
     "arl-fivelink": (lambda: check_arl_fivelink() + check_arl_fivelink_pi(),
                      ["arl_fivelink", "arl_fivelink_pi"]),
     "arl-fivelink-epd": (check_arl_fivelink_epd, ["arl_fivelink_epd"]),
+    "arl-irl": (check_arl_viapoint, ["arl_viapoint"]),
+    "arl-bpg": (check_arl_bpg, ["arl_viapoint_bpg"]),
+    "arl-pendulum": (check_arl_pendulum, ["arl_pendulum"]),
 }
-ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4, "arl-fivelink": 6}
+ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4, "arl-fivelink": 6,
+                  "arl-irl": 2}
 
 
 # ---------------------------------------------------------------- sensitivity sweeps

@@ -7,6 +7,7 @@ from hireps_jax import features, registry
 from hireps_jax.arl.acquisition import Acquisition
 from hireps_jax.arl.bo_direct import BoDirect, BoDirectExperiment
 from hireps_jax.arl.epd import EPD
+from hireps_jax.arl.irl import IrlExperiment
 from hireps_jax.arl.runner import ArlExperiment, RewardModel
 from hireps_jax.experiment.config import ExperimentConfig
 from hireps_jax.experiment.runner import Experiment
@@ -42,10 +43,12 @@ def learner(cfg: ExperimentConfig, task):
     init_mean = tuple(a.init_mean) if a.init_mean is not None else _box_centre(task)
     if a.name in ("hireps", "reps"):
         return _hireps(cfg, task, task.context_dim, cfg.samples_per_iteration)
-    from hireps_jax.baselines import PIBB, EvosaxLearner  # evosax only when a baseline runs
+    from hireps_jax.baselines import BPG, PIBB, EvosaxLearner  # evosax only when a baseline runs
 
     if a.name == "pibb":
         return PIBB(action_dim=task.action_dim, init_mean=init_mean)
+    if a.name == "bpg":
+        return BPG(action_dim=task.action_dim, init_mean=init_mean)
     return EvosaxLearner(
         algorithm=a.name,
         action_dim=task.action_dim,
@@ -184,6 +187,11 @@ def experiment(cfg: ExperimentConfig):
     task = registry.make(cfg.task.name, **cfg.task.params)
     if cfg.setting == "arl" and cfg.algorithm.name == "bo-direct":
         return BoDirectExperiment(task, bo_direct(cfg, task), cfg.eval_contexts, cfg.arl.rater_sd)
+    if cfg.setting == "arl" and cfg.arl.reward == "maxent-irl":
+        r = cfg.arl
+        given = {"demonstrations": r.demonstrations, "reference_samples": r.irl_samples, "l2": r.irl_l2}
+        return IrlExperiment(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts,
+                             **{k: v for k, v in given.items() if v is not None})
     if cfg.setting == "arl":
         return ArlExperiment(task, learner(cfg, task), cfg.samples_per_iteration, cfg.eval_contexts,
                              reward_model(cfg, task))

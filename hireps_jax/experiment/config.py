@@ -17,7 +17,7 @@ from typing import Any, ClassVar, Literal
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
-ALGORITHMS = ("hireps", "reps", "cma_es", "xnes", "snes", "pibb")
+ALGORITHMS = ("hireps", "reps", "cma_es", "xnes", "snes", "pibb", "bpg")
 
 
 class ConfigError(ValueError):
@@ -58,7 +58,7 @@ class _AddedWhenSet(_Strict):
 
 
 class AlgorithmConfig(_AddedWhenSet):
-    name: Literal["hireps", "reps", "cma_es", "xnes", "snes", "pibb", "bo-direct"] = "hireps"
+    name: Literal["hireps", "reps", "cma_es", "xnes", "snes", "pibb", "bpg", "bo-direct"] = "hireps"
     options: int = Field(1, ge=1, description="number of sub-policies O")
     entropy: Literal["relative", "absolute", "off"] = "relative"
     assignment: Literal["soft", "hard"] = "soft"
@@ -132,9 +132,19 @@ class Hyperparameters(_AddedWhenSet):
              "pseudo_count", "q_init")
 
 
-class ArlConfig(_Strict):
+class ArlConfig(_AddedWhenSet):
     """Active reward learning (setting = "arl", chapter 4): the reward learner."""
 
+    ADDED = ("reward", "demonstrations", "irl_samples", "irl_l2")
+
+    reward: Literal["ratings", "maxent-irl"] | None = Field(
+        None, description="ratings (default): a GP on the rater's ratings; maxent-irl: MaxEnt IRL from "
+        "`demonstrations` imperfect demonstrations (Table 4.2), no rater")
+    demonstrations: int | None = Field(None, ge=1, description="maxent-irl: demonstrations (default 10)")
+    irl_samples: int | None = Field(None, ge=2, description="maxent-irl: reference trajectories of the "
+                                    "partition function, explored around the demonstrations (default 10000)")
+    irl_l2: float | None = Field(None, ge=0.0, description="maxent-irl: ridge on the reward weights "
+                                 "(default 0.001)")
     acquisition: Literal["pi", "ei", "ucb", "hedge", "epd"] = Field(
         "epd", description="generic acquisition function with the rules of §4.3.1, or EPD (§4.4)")
     lam: float = Field(1.1, ge=0.0, description="generic AFs: query only if σ/√β > λ")
@@ -165,6 +175,13 @@ class ArlConfig(_Strict):
 
     @model_validator(mode="after")
     def _scale(self):
+        irl = [k for k in ("demonstrations", "irl_samples", "irl_l2") if getattr(self, k) is not None]
+        if irl and self.reward != "maxent-irl":
+            raise ValueError(f"arl.{', arl.'.join(irl)}: read only by arl.reward = \"maxent-irl\"; "
+                             "set it or remove them")
+        if self.reward == "maxent-irl" and self.rater != "programmed":
+            raise ValueError("arl.reward = \"maxent-irl\" learns from demonstrations, not a rater: "
+                             "remove arl.rater")
         if not self.rating_low < self.rating_high:
             raise ValueError(f"arl.rating_low ({self.rating_low}) must be below arl.rating_high "
                              f"({self.rating_high})")
@@ -340,6 +357,12 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         if a.reuse != 1:
             problems.append("setting = \"arl\" needs algorithm.reuse = 1: the rewards of reused "
                             "samples would need their outcomes re-rated by the GP")
+        if cfg.arl is not None and cfg.arl.reward == "maxent-irl":
+            if not hasattr(task, "demonstration_target"):
+                problems.append(f"arl.reward = \"maxent-irl\" needs a task that can be demonstrated "
+                                f"(demonstration_target); task {cfg.task.name!r} cannot (e.g. viapoint-dmp)")
+            if a.name == "bo-direct":
+                problems.append("arl.reward = \"maxent-irl\" needs a policy learner, not \"bo-direct\"")
     if cfg.setting == "episodic" and step_based:
         problems.append(
             f"task {cfg.task.name!r} is a step task; set setting = \"sequencing\", \"infinite\" "
@@ -357,9 +380,13 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
         if cfg.arl is not None and cfg.arl.rater != "programmed":
             problems.append("algorithm.name = \"bo-direct\" runs with the programmed expert only "
                             "(arl.rater = \"programmed\")")
+    elif cfg.setting == "arl" and a.name == "bpg":
+        if cfg.arl is not None and cfg.arl.acquisition == "epd":
+            problems.append("algorithm.name = \"bpg\" produces no sample weights for EPD to compare; set "
+                            "arl.acquisition to pi, ei, ucb or hedge")
     elif cfg.setting != "episodic" and a.name not in ("hireps", "reps"):
         problems.append(f"setting = {cfg.setting!r} needs algorithm.name = \"hireps\" or \"reps\""
-                        + (" (or \"bo-direct\")" if cfg.setting == "arl" else ""))
+                        + (" (or \"bo-direct\", \"bpg\")" if cfg.setting == "arl" else ""))
     elif a.name == "bo-direct":
         problems.append("algorithm.name = \"bo-direct\" is the active-reward-learning baseline: it needs "
                         "setting = \"arl\" and an [arl] table")
@@ -383,9 +410,9 @@ def _check_semantics(cfg: ExperimentConfig, source: str) -> None:
             f"algorithm.init_mean has {len(a.init_mean)} entries; task {cfg.task.name!r} "
             f"has action_dim = {task.action_dim}"
         )
-    if a.name in ("reps", "cma_es", "xnes", "snes", "pibb") and a.options != 1:
+    if a.name in ("reps", "cma_es", "xnes", "snes", "pibb", "bpg") and a.options != 1:
         problems.append(f"algorithm.options must be 1 for algorithm.name = {a.name!r}")
-    if a.name in ("cma_es", "xnes", "snes", "pibb") and getattr(task, "context_dim", 0) > 0:
+    if a.name in ("cma_es", "xnes", "snes", "pibb", "bpg") and getattr(task, "context_dim", 0) > 0:
         problems.append(
             f"algorithm.name = {a.name!r} learns no context-dependent policy; task "
             f"{cfg.task.name!r} has context_dim = {task.context_dim}"

@@ -49,10 +49,11 @@ PALETTE = {
     "xnes": "#CC79A7",  # reddish purple
     "snes": "#56B4E9",  # sky blue
     "pibb": "#E69F00",  # orange
+    "bpg": "#332288",  # indigo (Tol)
 }
 EXTRA_COLORS = ("#000000", "#999999", "#F0E442", "#8C564B")  # algorithms not listed above
 NAMES = {"hireps": "HiREPS", "reps": "REPS", "cma_es": "CMA-ES", "xnes": "xNES", "snes": "sNES",
-         "pibb": "PI^BB"}
+         "pibb": "PI^BB", "bpg": "BPG"}
 # how a label names an algorithm (fallback when the group config is missing)
 _PATTERNS = (
     ("hireps", r"hireps"),
@@ -61,6 +62,7 @@ _PATTERNS = (
     ("snes", r"\bsnes\b"),
     ("xnes", r"\bx?nes\b"),
     ("pibb", r"pi\s*\^?\s*\{?bb\}?|\bpibb\b|\bpi2\b"),
+    ("bpg", r"\bbpg\b"),
 )
 LINESTYLES = ("-", "--", ":", "-.")
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
@@ -75,7 +77,7 @@ class Style(NamedTuple):
 
 def parse_algorithm(label: str) -> str:
     """The algorithm a label names (first match of hireps, reps, cma_es, snes, xnes,
-    pibb), else "?"."""
+    pibb, bpg), else "?"."""
     low = label.lower()
     for name, pattern in _PATTERNS:
         if re.search(pattern, low):
