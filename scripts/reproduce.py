@@ -1053,6 +1053,27 @@ def check_arl_pendulum():
         "new: `configs/arl_pendulum.toml`")]
 
 
+def check_arl_human():
+    summary = json.loads(_read(RESULTS / "arl_human" / "summary.json") or "{}")
+    if not summary:
+        return [Row("arl-human", "(not run)", "", [], "no arl_human/summary.json in the results folder")]
+    page, expert = summary["page"], summary["programmed"]
+    return [Row(
+        "arl-human", "§4.6.1, Fig 4.7: \"both experts yielded similar learning behavior\" (a person rating "
+        "through the interface against the noisy programmed expert)",
+        "needs a person's ratings through the page; none was available, so the claim is not run. What ran: "
+        "`scripts/arl_browser_session.py` rated every query of `configs/arl_fivelink_person.toml` in headless "
+        "chromium through the page's slider, judging the drawn hand-goal distance with noise sd "
+        f"{summary['stand_in_sd']:g} (a stand-in, not a person)",
+        [],
+        f"page: {page['ratings']} ratings stored in `{summary['ratings_file']}`, final true reward "
+        f"{page['final_reward']:.0f} (1 seed); programmed expert: {expert['final_reward_mean']:.0f} ± "
+        f"{expert['final_reward_sd']:.0f} after {expert['ratings_mean']:.1f} ratings ({expert['seeds']} seeds); "
+        "screenshots `docs/figures/arl_human_query1.png`, `…query5.png`, `…last_query.png`, curve "
+        "`docs/figures/arl_human_curve.png`",
+        "new: the page's end-to-end session, scripted")]
+
+
 def scripted_rows(name, exp, where, rows):
     """The claims of a scripted experiment (`SCRIPTED`) as its script checked them, from
     its summary.json; `rows` "not run" rows when there is none."""
@@ -1089,6 +1110,7 @@ CHECKS = {
     "arl-irl": (check_arl_viapoint, ["arl_viapoint"]),
     "arl-bpg": (check_arl_bpg, ["arl_viapoint_bpg"]),
     "arl-pendulum": (check_arl_pendulum, ["arl_pendulum"]),
+    "arl-human": (check_arl_human, []),
 }
 ROWS_PER_CHECK = {"puddle": 2, "tetherball-planar": 3, "reaching": 5, "pendulum-inf": 4, "arl-fivelink": 6,
                   "arl-irl": 2}
