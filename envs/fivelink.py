@@ -13,8 +13,8 @@ Our choices where the thesis is silent: unit links, p_goal = (1, 3) (R = 500 for
 resting arm, 1000 when reached), the DMP goal fixed at the start (q = 0) with a slow
 phase decay, z(T) = 0.05 (α_z = log 20), so the late basis functions still move the end
 of the movement (with the default z(T) = 1e-3 the DMP lands on its goal whatever the
-weights, and the outcome could not change); weights w_ji = αβ a_ji / c_i as in
-envs/reaching.py, so a_ji is roughly the joint offset in radians that basis i adds near
+weights, and the outcome could not change); weights w_ji = αβ a_ji / c_i
+(`DMP.offset_weights`, as in envs/reaching.py), so a_ji is roughly the joint offset in radians that basis i adds near
 its centre; actions in [-π, π].
 """
 
@@ -32,8 +32,27 @@ from hireps_jax.task import EpisodicTask
 from .reaching import end_effector
 
 
+class SlowDMPTask:
+    """Shared by the DMP tasks of chapter 4: actions in ±`bound`, and one DMP of
+    `n_basis` basis functions over `n_steps` steps of T = 1 s whose phase decays slowly,
+    z(T) = 0.05, so the late basis functions still move the end of the movement."""
+
+    @property
+    def action_low(self) -> tuple[float, ...]:
+        return (-self.bound,) * self.action_dim
+
+    @property
+    def action_high(self) -> tuple[float, ...]:
+        return (self.bound,) * self.action_dim
+
+    @property
+    def dmp(self) -> DMP:
+        return DMP(n_basis=self.n_basis, n_steps=self.n_steps + 1, dt=1.0 / self.n_steps,
+                   alpha_z=math.log(20.0))
+
+
 @dataclasses.dataclass(frozen=True)
-class FiveLinkReaching(EpisodicTask):
+class FiveLinkReaching(SlowDMPTask, EpisodicTask):
     """Five-link planar reaching with DMPs (§4.6.1): R = 1000 - 100 ‖p_end - p_goal‖; outcome = final joint angles.
 
     `rater_sd` > 0 adds N(0, rater_sd²) to every reward: the noisy programmed expert of
@@ -56,26 +75,11 @@ class FiveLinkReaching(EpisodicTask):
         if self.rater_sd < 0:
             raise ValueError(f"rater_sd must be >= 0, got {self.rater_sd}")
 
-    @property
-    def action_low(self) -> tuple[float, ...]:
-        return (-self.bound,) * self.action_dim
-
-    @property
-    def action_high(self) -> tuple[float, ...]:
-        return (self.bound,) * self.action_dim
-
-    @property
-    def dmp(self) -> DMP:
-        return DMP(n_basis=self.n_basis, n_steps=self.n_steps + 1, dt=1.0 / self.n_steps,
-                   alpha_z=math.log(20.0))
-
     def joint_trajectory(self, action: jax.Array) -> jax.Array:
         """Joint angles (n_steps + 1, 5); row t = time step t."""
-        dmp = self.dmp
-        c, _ = dmp.centres()
-        weights = dmp.alpha * dmp.beta * action.reshape(self.n_links, self.n_basis) / c
+        weights = self.dmp.offset_weights(action.reshape(self.n_links, self.n_basis))
         zeros = jnp.zeros(self.n_links, action.dtype)
-        q, _, _ = dmp.rollout(weights, zeros, zeros, zeros, zeros)
+        q, _, _ = self.dmp.rollout(weights, zeros, zeros, zeros, zeros)
         return q
 
     def outcome(self, context, action) -> jax.Array:

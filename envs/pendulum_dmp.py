@@ -8,8 +8,8 @@ within the 30 N m limit and no pre-swing would be needed, against the text), fri
 steps. One DMP (§4.5.2) gives the desired angle q_d(t) from the hanging position
 (q = 0) over the 2.5 s; a PD law τ = clip(kp (q_d - q) + kd (q̇_d - q̇), ±30) tracks it.
 The action holds the 10 shape parameters and the DMP goal g (upright is g = ±π, one
-per swing direction): a = (a_1 .. a_10, g), weights w = αβ a_i / c_i as in
-envs/fivelink.py, with the slow phase decay z(T) = 0.05 of that task.
+per swing direction): a = (a_1 .. a_10, g), weights w = αβ a_i / c_i
+(`DMP.offset_weights`), with the slow phase decay z(T) = 0.05 of that task.
 
 The outcome the reward learner sees is φ1(τ) = -Σ_t (1 - cos(q_t + π)) (§4.6.2, q = 0
 hanging): 0 for a pendulum upright throughout, -500 hanging still; the programmed
@@ -74,11 +74,9 @@ class DMPPendulum(EpisodicTask):
 
     def desired(self, action):
         """The DMP's desired angles and velocities (horizon + 1,), from hanging (q = 0)."""
-        dmp = self.dmp
-        c, _ = dmp.centres()
-        weights = dmp.alpha * dmp.beta * action[None, :self.n_basis] / c
+        weights = self.dmp.offset_weights(action[None, :self.n_basis])
         zero = jnp.zeros(1, action.dtype)
-        q, qd, _ = dmp.rollout(weights, zero, zero, action[self.n_basis:], zero)
+        q, qd, _ = self.dmp.rollout(weights, zero, zero, action[self.n_basis:], zero)
         return q[:, 0], qd[:, 0]
 
     def angles(self, action) -> jax.Array:

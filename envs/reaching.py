@@ -95,8 +95,7 @@ class PlanarReaching(EpisodicTask):
         """Joint angles and accelerations, each (n_steps + 1, 3); row t = time step t."""
         dmp = self.dmp
         a = action.reshape(self.n_links, self.n_basis + 1)
-        c, _ = dmp.centres()
-        weights = dmp.alpha * dmp.beta * a[:, : self.n_basis] / c
+        weights = dmp.offset_weights(a[:, : self.n_basis])
         zeros = jnp.zeros(self.n_links, action.dtype)
         q, _, qdd = dmp.rollout(weights, zeros, zeros, a[:, self.n_basis], zeros)
         return q, qdd

@@ -3,8 +3,8 @@ REPS against Bayesian Policy Gradient.
 
 A point in the plane moves from the origin to the fixed DMP goal (1, 0) in T = 1 s
 (100 steps), one DMP of 10 basis functions per coordinate: the 20-D action holds the
-shape parameters (a_x,1 .. a_x,10, a_y,1 .. a_y,10), weights w = αβ a / c as in
-envs/fivelink.py, so a_i is roughly the offset that basis i adds near its centre. The
+shape parameters (a_x,1 .. a_x,10, a_y,1 .. a_y,10), weights w = αβ a / c
+(`DMP.offset_weights`), so a_i is roughly the offset that basis i adds near its centre. The
 trajectory must pass the via points v_k at times t_k; the hand-coded reward, on the
 five-link task's scale, is R = 1000 - 100 Σ_k ‖p(t_k) - v_k‖. The outcome the reward
 learner sees is the positions at the via times, (p(t_1), ..., p(t_K)) (2K values).
@@ -18,13 +18,13 @@ five-link task (z(T) = 0.05), actions in [-3, 3].
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
 
-from hireps_jax.dmp import DMP
 from hireps_jax.task import EpisodicTask
+
+from .fivelink import SlowDMPTask
 
 VIA = {1: ((0.5, (0.5, 1.0)),),
        2: ((0.3, (0.3, 1.0)), (0.7, (0.7, -1.0)))}  # via points: (time, (x, y))
@@ -32,7 +32,7 @@ GOAL = (1.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
-class ViaPointDMP(EpisodicTask):
+class ViaPointDMP(SlowDMPTask, EpisodicTask):
     """A 2-D DMP through 1 or 2 via points (§4.6.1): R = 1000 - 100 Σ‖p(t_k) - v_k‖;
     outcome = the positions at the via times."""
 
@@ -53,19 +53,6 @@ class ViaPointDMP(EpisodicTask):
         return 2 * self.via_points
 
     @property
-    def action_low(self) -> tuple[float, ...]:
-        return (-self.bound,) * self.action_dim
-
-    @property
-    def action_high(self) -> tuple[float, ...]:
-        return (self.bound,) * self.action_dim
-
-    @property
-    def dmp(self) -> DMP:
-        return DMP(n_basis=self.n_basis, n_steps=self.n_steps + 1, dt=1.0 / self.n_steps,
-                   alpha_z=math.log(20.0))
-
-    @property
     def via(self) -> tuple[tuple[int, ...], jax.Array]:
         """The via points' time steps and positions (K, 2)."""
         steps = tuple(round(t * self.n_steps) for t, _ in VIA[self.via_points])
@@ -73,11 +60,9 @@ class ViaPointDMP(EpisodicTask):
 
     def trajectory(self, action: jax.Array) -> jax.Array:
         """Positions (n_steps + 1, 2); row t = time step t."""
-        dmp = self.dmp
-        c, _ = dmp.centres()
-        weights = dmp.alpha * dmp.beta * action.reshape(2, self.n_basis) / c
+        weights = self.dmp.offset_weights(action.reshape(2, self.n_basis))
         zeros = jnp.zeros(2, action.dtype)
-        p, _, _ = dmp.rollout(weights, zeros, zeros, jnp.asarray(GOAL, action.dtype), zeros)
+        p, _, _ = self.dmp.rollout(weights, zeros, zeros, jnp.asarray(GOAL, action.dtype), zeros)
         return p
 
     def outcome(self, context, action) -> jax.Array:

@@ -72,6 +72,12 @@ class DMP:
         psi = jnp.exp(log_psi - jnp.max(log_psi, axis=-1, keepdims=True))
         return psi * z / jnp.sum(psi, axis=-1, keepdims=True)
 
+    def offset_weights(self, shape: jax.Array) -> jax.Array:
+        """Basis weights w_i = α β a_i / c_i of shape parameters a (..., n_basis): with
+        them a_i is roughly the offset that basis i adds to the path near its centre."""
+        c, _ = self.centres()
+        return self.alpha * self.beta * shape / c
+
     def phase(self, t: jax.Array, tau: float | None = None) -> jax.Array:
         tau = self.duration if tau is None else tau
         return jnp.exp(-self.alpha_z * t / tau)
