@@ -985,9 +985,13 @@ def check_arl_viapoint():
                                         f"(thesis {TABLE_4_2[m, vp][i]})" for i, k in enumerate(UIS))
             for m in ("ARL", "IRL"))
         rated = ", ".join(f"{k}: {mean_diff(queries(pts[f'ARL {vp}VP {k}']))}" for k in UIS)
+        stalled = queries(pts[f"ARL {vp}VP 20"]) <= 2
+        rated += (f"; seeds whose queries stop after ≤ 2 ratings (sparse sampling: the rated best stays "
+                  f"the maximiser) with a budget of 20: {stalled.sum()} of {stalled.size}")
         quiet = pts.get(f"ARL {vp}VP 20, sd 2")
         if quiet is not None:
-            rated += f"; diagnosis, 20 ratings of an expert with sd 2: best {mean_diff(best(quiet))}"
+            rated += (f"; diagnosis, 20 ratings of an expert with sd 2: best {mean_diff(best(quiet))}, "
+                      f"{int((queries(quiet) <= 2).sum())} seeds stalled")
         rows.append(Row(
             "arl-irl", f"§4.6.1, Table 4.2 ({vp} via point{'s' if vp > 1 else ''}): \"our approach yields "
             "competitive results while not requiring access to demonstrations\" (ARL from ratings against "

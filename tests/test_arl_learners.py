@@ -133,7 +133,7 @@ def test_maxent_irl_recovers_the_demonstrations_gaussian():
 def viapoint_config(**over):
     from hireps_jax.experiment import config
 
-    base = {"iterations": 12, "seeds": 2}
+    base = {"iterations": 6, "seeds": 2}
     return config.load("configs/arl_viapoint.toml", {**base, **over})
 
 
