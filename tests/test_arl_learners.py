@@ -148,6 +148,8 @@ def test_viapoint_variants_learn_and_count_their_user_interactions(variant):
     r, q = np.asarray(m["reward_eval"])[0], np.asarray(m["queries"])[0]
     assert (q <= 5).all() and (q[:, -1] == 5).all()  # the budget of five UIs is spent, not exceeded
     if variant.startswith("IRL"):
+        alone, _ = run(exp, np.arange(1, 2), build.hyperparameters(cfg, exp.learner), cfg.iterations)
+        np.testing.assert_array_equal(np.asarray(alone["reward_eval"])[0, 0], r[1])  # seed 1 alone = in the batch
         assert (r[:, -1] > r[:, 0]).all()
         assert float(np.max(m["demo_error"])) < 1e-4
     else:  # a full GP asks no more

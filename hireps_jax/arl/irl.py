@@ -42,6 +42,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from hireps_jax.arl.runner import mean_policy_reward
 from hireps_jax.experiment.runner import first_nonfinite, init_carry, scan_iterations
 
 
@@ -175,12 +176,9 @@ class IrlExperiment:
         outcomes = jax.vmap(task.outcome)(contexts, jax.vmap(task.clip)(actions))
         rewards = evaluate(carry.reward, outcomes)
         state, info = learner.tell(carry.learner, contexts, actions, aux, rewards, hp)
-        e_ctx = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ectx, self.eval_contexts), carry.task)
-        e_act = jax.vmap(task.clip)(learner.mean_action(state, e_ctx))
-        e_true = jax.vmap(lambda c, a: task.outcome_reward(task.outcome(c, a)))(e_ctx, e_act)
         metrics = {
             "reward": jnp.mean(jax.vmap(task.outcome_reward)(outcomes)),
-            "reward_eval": jnp.mean(e_true),
+            "reward_eval": mean_policy_reward(task, learner, state, carry.task, k_ectx, self.eval_contexts),
             "queries": jnp.float32(self.demonstrations),
             "demo_error": carry.reward.demo_error,
             "irl_gradient": carry.reward.gradient,

@@ -45,6 +45,13 @@ from hireps_jax.arl import gp
 from hireps_jax.experiment.runner import first_nonfinite, init_carry, scan_iterations
 
 
+def mean_policy_reward(task, learner, state, task_state, key, n: int):
+    """`reward_eval`: the true reward R_true(o) of the exploration-free policy on n fresh contexts."""
+    contexts = jax.vmap(task.sample_context, (0, None))(jax.random.split(key, n), task_state)
+    actions = jax.vmap(task.clip)(learner.mean_action(state, contexts))
+    return jnp.mean(jax.vmap(lambda c, a: task.outcome_reward(task.outcome(c, a)))(contexts, actions))
+
+
 class RewardLearner(NamedTuple):
     """The reward learner's state: the candidates' history and the GP."""
 
@@ -173,12 +180,9 @@ class ArlExperiment:
         mu, _ = gp.predict(post, outcomes, noise=False)
         state, info = learner.tell(carry.learner, contexts, actions, aux, mu, hp)
         true = jax.vmap(task.outcome_reward)(outcomes)
-        e_ctx = jax.vmap(task.sample_context, (0, None))(jax.random.split(k_ectx, self.eval_contexts), carry.task)
-        e_act = jax.vmap(task.clip)(learner.mean_action(state, e_ctx))
-        e_true = jax.vmap(lambda c, a: task.outcome_reward(task.outcome(c, a)))(e_ctx, e_act)
         metrics = {
             "reward": jnp.mean(true),
-            "reward_eval": jnp.mean(e_true),
+            "reward_eval": mean_policy_reward(task, learner, state, carry.task, k_ectx, self.eval_contexts),
             "queries": rl.queries.astype(jnp.float32),
             "queries_iteration": out.queries.astype(jnp.float32),
             "model_error": jnp.sqrt(jnp.mean((mu - true) ** 2)),
