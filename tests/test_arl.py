@@ -102,6 +102,51 @@ def test_fit_vmaps_over_seeds_with_different_numbers_of_ratings():
     np.testing.assert_allclose(batch.mean[1], alone.mean, rtol=1e-4)
 
 
+def dense_objective(v, d: gp.GPData, nl: int):
+    """-log p(z | θ) by a dense solve and slogdet (no Cholesky): an independent reference."""
+    x, y, m = d.x, d.y, d.mask
+    s2, ls2, beta = jnp.exp(2 * v[0]), jnp.exp(2 * v[1:1 + nl]), jnp.exp(v[1 + nl])
+    mean = v[2 + nl]
+    kf = s2 * (jnp.exp(-0.5 * jnp.sum((x[:, None] - x[None]) ** 2 / ls2, -1)) + gp.JITTER * jnp.eye(len(y)))
+    k = jnp.where(m[:, None] & m[None], kf, 0.0) + jnp.diag(jnp.where(m, beta, 1.0))
+    r = jnp.where(m, y - mean, 0.0)
+    return 0.5 * r @ jnp.linalg.solve(k, r) + 0.5 * jnp.linalg.slogdet(k)[1] + 0.5 * jnp.sum(m) * jnp.log(2 * jnp.pi)
+
+
+@pytest.mark.parametrize("ard, fit_mean", [(False, True), (True, True), (True, False)])
+def test_newton_terms_are_the_gradient_and_hessian_of_the_objective(ard, fit_mean):
+    with jax.enable_x64(True):
+        _, _, d = data(n=12, d=3, pad=3, seed=4)
+        nl = 3 if ard else 1
+        v = jnp.asarray(np.random.default_rng(5).normal(size=3 + nl) * 0.3).at[1 + nl].set(-1.5)
+        f, g, h, fisher = gp.newton_terms(v, d, gp._sq_dists(d.x, ard), fit_mean)
+        ref = lambda w: dense_objective(w, d, nl)  # noqa: E731
+        free = slice(None) if fit_mean else slice(0, -1)
+        np.testing.assert_allclose(f, ref(v), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(g)[free], np.asarray(jax.grad(ref)(v))[free], atol=1e-10)
+        np.testing.assert_allclose(np.asarray(h)[free, free], np.asarray(jax.hessian(ref)(v))[free, free], atol=1e-9)
+        assert np.linalg.eigvalsh(np.asarray(fisher)).min() > 0
+        if not fit_mean:  # the held mean (whatever its value) gets no step
+            assert float(g[-1]) == 0.0 and float(h[-1, -1]) == 1.0 and np.all(np.asarray(h)[-1, :-1] == 0)
+
+
+@pytest.mark.parametrize("ard", [False, True])
+def test_newton_fit_reaches_the_lbfgs_optimum(ard):
+    """Both solvers from the same starts: Newton's optimum is at least L-BFGS's (within
+    0.01 nats), seed by seed, at a third of the steps."""
+    d = jax.tree.map(lambda *a: jnp.stack(a), *[rated_world(n=40, seed=s) for s in range(3)])
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+
+    def lml(solver):
+        fit = jax.vmap(lambda k, d: gp.log_marginal_likelihood(gp.fit(k, d, ard=ard, restarts=5, solver=solver), d))
+        return np.asarray(jax.jit(fit)(keys, d))
+
+    newton, lbfgs = lml("newton"), lml("lbfgs")
+    assert (newton >= lbfgs - 1e-2).all(), (newton, lbfgs)
+    with pytest.raises(ValueError, match="GP solver must be one of"):
+        gp.fit(keys[0], rated_world(), solver="bfgs")
+
+
 def test_acquisition_functions_are_their_formulas():
     mu, sigma, best, xi = np.array([0.0, 1.0, 2.5]), np.array([0.5, 1.0, 2.0]), 1.2, 0.01
     m = (mu - best - xi) / sigma
@@ -262,12 +307,12 @@ def test_fivelink_reward_and_outcomes():
     assert float(jnp.std(r)) == pytest.approx(20.0, rel=0.15)
 
 
-@pytest.mark.parametrize("variant", ["EPD", "PI"])
-def test_arl_setting_runs_and_a_seed_does_not_depend_on_its_batch(variant):
+@pytest.mark.parametrize("variant, over", [("EPD", {}), ("PI", {}), ("PI", {"arl.gp_solver": "newton"})])
+def test_arl_setting_runs_and_a_seed_does_not_depend_on_its_batch(variant, over):
     from hireps_jax.experiment import build, config
     from hireps_jax.experiment.runner import run
 
-    cfg = config.variants(arl_config())[variant]
+    cfg = config.variants(arl_config(**over))[variant]
     exp = build.experiment(cfg)
     hp = build.hyperparameters(cfg, exp.learner)
     both, _ = run(exp, np.arange(2), hp, 3)
@@ -286,6 +331,7 @@ def test_arl_setting_runs_and_a_seed_does_not_depend_on_its_batch(variant):
     ({"task.name": "reaching"}, "needs a task with outcomes"),
     ({"algorithm.reuse": 2}, "needs algorithm.reuse = 1"),
     ({"arl.acquisition": "thompson"}, "arl.acquisition"),
+    ({"arl.gp_solver": "bfgs"}, "arl.gp_solver"),
     ({"algorithm.name": "cma_es"}, "needs algorithm.name"),
 ])
 def test_bad_arl_configs_name_the_field(over, match):

@@ -47,7 +47,8 @@ class BoDirect:
     capacity: int  # ratings the GP holds (the iterations)
     candidates: int = 20
     restarts: int | None = None
-    fit_steps: int = 30
+    solver: str = "lbfgs"  # gp.SOLVERS
+    fit_steps: int | None = None  # the solver's default
     fit_window: int = 50
     mean: str = "constant"
     min_ratings: int = 5
@@ -110,7 +111,7 @@ class BoDirectExperiment:
         mu_w, _ = gp.predict(gp.condition(s.params, data), w[None], noise=False)
         gains = s.gains.at[j].add(mu_w[0] / jnp.exp(s.params.log_signal))
         params = gp.refit(k_fit, data, s.params, bo.min_ratings, bo.fit_window, False, bo.mean, bo.restarts,
-                          bo.fit_steps)
+                          bo.fit_steps, solver=bo.solver)
         post = gp.condition(params, data)
         mu, _ = gp.predict(post, data.x, noise=False)
         best = data.x[jnp.argmax(jnp.where(data.mask, mu, -jnp.inf))]

@@ -84,7 +84,8 @@ class RewardModel:
     rater_sd: float = 20.0
     ard: bool = False
     restarts: int | None = None
-    fit_steps: int = 30
+    solver: str = "lbfgs"  # gp.SOLVERS
+    fit_steps: int | None = None  # the solver's default
     fit_window: int = 50  # the hyperparameters are fitted to the latest ratings only
     mean: str = "constant"
     min_ratings: int = 5
@@ -173,7 +174,7 @@ class ArlExperiment:
         out = A.query_loop(k_query, select, rl.params, rl.data, cands, rater,
                            model.selector.max_queries, rl.gains)
         params = gp.refit(k_fit, out.data, rl.params, model.min_ratings, model.fit_window, model.ard,
-                          model.mean, model.restarts, model.fit_steps, new=out.queries > 0)
+                          model.mean, model.restarts, model.fit_steps, new=out.queries > 0, solver=model.solver)
         rl = rl._replace(rated=out.rated, data=out.data, params=params, gains=out.gains,
                          queries=rl.queries + out.queries)
         post = gp.condition(params, out.data)

@@ -135,7 +135,7 @@ class Hyperparameters(_AddedWhenSet):
 class ArlConfig(_AddedWhenSet):
     """Active reward learning (setting = "arl", chapter 4): the reward learner."""
 
-    ADDED = ("reward", "demonstrations", "irl_samples", "irl_l2")
+    ADDED = ("reward", "demonstrations", "irl_samples", "irl_l2", "gp_solver")
 
     reward: Literal["ratings", "maxent-irl"] | None = Field(
         None, description="ratings (default): a GP on the rater's ratings; maxent-irl: MaxEnt IRL from "
@@ -162,6 +162,9 @@ class ArlConfig(_AddedWhenSet):
     restarts: int | None = Field(None, ge=1, description="GP fit restarts (the first from the last fit); "
                                  "default 20 ARD, 5 isotropic")
     gp_mean: Literal["constant", "centred", "zero"] = "constant"
+    gp_solver: Literal["lbfgs", "newton"] | None = Field(
+        None, description="GP hyperparameter solver: lbfgs (default; optax L-BFGS, 30 steps) or newton "
+        "(damped Newton on the analytic Hessian, 10 steps: the same optima, ~45x faster)")
     fit_window: int = Field(50, ge=2, description="the GP hyperparameters are fitted to the latest ratings")
     min_ratings: int = Field(5, ge=2, description="ratings before the first hyperparameter fit (fewer "
                              "make an ill-conditioned likelihood)")
