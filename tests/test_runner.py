@@ -228,27 +228,43 @@ def test_nan_reward_raises_task_error_naming_task_seed_iteration_and_sample(seed
     assert flagged(int(seeds[1])) and not flagged(int(seeds[0])) and not flagged(int(seeds[2]))
 
 
-def test_two_devices_give_the_numbers_of_one(tmp_path):
-    """Blocks dealt out to two (CPU host) devices run the same program as on one device:
-    the metrics of a 3-seed run are bit-identical."""
+def device_case(case):
+    """(experiment, seeds, hp, iterations, chunk) of a multi-device comparison."""
+    if case == "quadratic":
+        return EXP, range(5), hp(np.array(EPSILONS)), 6, 4
+    from hireps_jax.experiment import build, config
+
+    cfg = config.variants(config.load(Path(__file__).parents[1] / "configs" / "puddle.toml"))["REPS"]
+    exp = build.experiment(cfg)
+    return exp, range(20), build.hyperparameters(cfg, exp.learner), 3, 3
+
+
+@pytest.mark.parametrize("devices, case", [(2, "quadratic"), (4, "quadratic"), (2, "puddle REPS")])
+def test_several_devices_give_the_numbers_of_one(tmp_path, devices, case):
+    """Blocks dealt out to several (CPU host) devices run the program of one device:
+    the metrics are bit-identical to a one-device run (the quadratic task with 5
+    seeds × 2 sweep points; the puddle world's REPS, 20 seeds, where a shard_map over
+    a device mesh differed from one device in the last bit of 4 of 60 values)."""
     import subprocess
     import sys
 
     code = f"""
 import os
-os.environ["XLA_FLAGS"] += " --xla_force_host_platform_device_count=2"
+os.environ["XLA_FLAGS"] += " --xla_force_host_platform_device_count={devices}"
 import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})
 import jax, numpy as np
-assert jax.local_device_count() == 2
+assert jax.local_device_count() == {devices}
 import test_runner as t
-m, _ = t.runner.run(t.EXP, [0, 1, 2], t.hp(1.0), 6, chunk=3)
-np.savez({str(tmp_path / "two.npz")!r}, **m)
+exp, seeds, hp, iterations, chunk = t.device_case({case!r})
+m, _ = t.runner.run(exp, seeds, hp, iterations, chunk=chunk, block=1)
+np.savez({str(tmp_path / "several.npz")!r}, **m)
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env={**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")})
     assert proc.returncode == 0, proc.stderr
-    one, _ = runner.run(EXP, [0, 1, 2], hp(1.0), 6, chunk=3)
-    with np.load(tmp_path / "two.npz") as two:
-        assert set(two.files) == set(one)
+    exp, seeds, hps, iterations, chunk = device_case(case)
+    one, _ = runner.run(exp, seeds, hps, iterations, chunk=chunk, block=1)
+    with np.load(tmp_path / "several.npz") as several:
+        assert set(several.files) == set(one)
         for key in one:
-            np.testing.assert_array_equal(two[key], one[key], err_msg=key)
+            np.testing.assert_array_equal(several[key], one[key], err_msg=key)
