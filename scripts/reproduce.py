@@ -77,6 +77,7 @@ EXPERIMENTS = {
     "arl_fivelink": Exp("arl_fivelink.toml"),  # chapter 4, §4.6.1-4.6.2
     "arl_fivelink_pi": Exp("arl_fivelink_pi.toml"),
     "arl_fivelink_epd": Exp("arl_fivelink_epd.toml"),
+    "arl_fivelink_constraints": Exp("arl_fivelink_constraints.toml"),  # Fig 4.11
     "arl_viapoint": Exp("arl_viapoint.toml"),  # Table 4.2
     "arl_viapoint_bpg": Exp("arl_viapoint_bpg.toml"),  # Fig 4.9
     "arl_pendulum": Exp("arl_pendulum.toml"),  # Fig 4.14
@@ -947,18 +948,37 @@ def check_arl_fivelink_pi():
             [part("final reward sparse − not sparse", mean_diff(final(lam["1.1"]), final(dense)), low=-SIMILAR),
              part("ratings not sparse − sparse", mean_diff(queries(dense), queries(lam["1.1"])), low=0)],
             "", "new"),
-        Row("arl-fivelink", "§4.6.2, Fig 4.11: \"without the constraints PI about doubles its queries\"",
-            "per seed as above; PI with λ = 0 and no sparse sampling against λ = 1.1 with it; "
-            "about doubles = Welch interval of unconstrained − 2·constrained ratings inside ±25 % of "
-            "2·constrained's",
-            [part("ratings unconstrained − 2·(λ=1.1)", mean_diff(queries(free), 2 * queries(lam["1.1"])),
-                  -0.5 * queries(lam["1.1"]).mean(), 0.5 * queries(lam["1.1"]).mean())],
-            f"unconstrained: {mean_diff(queries(free))} ratings; the reward model's capacity "
-            f"(arl.capacity = {cap}), which ends the queries, reached by iteration "
-            f"{int(np.max(np.argmax(free['metrics']['queries'] >= cap, axis=1))) + 1} in "
-            f"{share(queries(free) >= cap)} of the seeds",
-            "new; the EPD half of the sentence (\"EPD barely changes\") is not run"),
+        check_fig_4_11(free, lam["1.1"], cap),
     ]
+
+
+def check_fig_4_11(free, lam11, cap):
+    """Fig 4.11 in the thesis' setting (`configs/arl_fivelink_constraints.toml`); PI at λ = 0
+    against λ = 1.1 (`arl_fivelink_pi`) as a diagnosis in the info."""
+    pts = by_label("arl_fivelink_constraints")
+    pi, pi_free = queries(pts["PI, constrained"]), queries(pts["PI, unconstrained"])
+    epd, epd_free = queries(pts["EPD, constrained"]), queries(pts["EPD, unconstrained"])
+    table = ", ".join(f"{k}: reward {mean_diff(final(p))}, ratings {mean_diff(queries(p))}" for k, p in pts.items())
+    return Row(
+        "arl-fivelink", "§4.6.2, Fig 4.11: \"PI requires almost twice as many samples as before while the "
+        "querying strategy of EPD remains mostly unaffected\" (after lifting the constraints: sparse sampling "
+        "and rollouts queryable from the last iteration only)",
+        "per seed as above, in the thesis' setting: PI λ = 1.5 and EPD κ = 0.02, constrained = the last "
+        "iteration's 20 outcomes as candidates (and sparse sampling for PI), unconstrained = all 2,000 "
+        "outcomes (and no sparse sampling); about twice = Welch interval of PI unconstrained − 2·constrained "
+        "ratings inside ±25 % of 2·constrained's; mostly unaffected = Welch interval of EPD unconstrained − "
+        "constrained ratings inside ±25 % of constrained's",
+        [part("PI ratings unconstrained − 2·constrained", mean_diff(pi_free, 2 * pi),
+              -0.5 * pi.mean(), 0.5 * pi.mean()),
+         part("EPD ratings unconstrained − constrained", mean_diff(epd_free, epd),
+              -0.25 * epd.mean(), 0.25 * epd.mean())],
+        f"{table}; diagnosis, PI at λ = 0 without sparse sampling against λ = 1.1 with it (arl_fivelink_pi): "
+        f"{mean_diff(queries(free))} against {mean_diff(queries(lam11))} ratings, the reward model's capacity "
+        f"(arl.capacity = {cap}) reached by iteration "
+        f"{int(np.max(np.argmax(free['metrics']['queries'] >= cap, axis=1))) + 1} in {share(queries(free) >= cap)} "
+        "of the seeds",
+        "the thesis' setting (configs/arl_fivelink_constraints.toml) with both halves of the sentence; it "
+        "replaces PI at λ = 0 against λ = 1.1 (now the diagnosis in the info)")
 
 
 # Table 4.2 as printed: mean ± std of the best policy after 5 / 10 / 20 user interactions
@@ -1109,7 +1129,7 @@ CHECKS = {
     "gridworlds": (lambda: scripted_rows("options_gridworld", "gridworlds", "§3.5.2, Figs 3.4-3.6", 9), []),
     "options-pendulum": (check_options_pendulum, ["options_pendulum"]),
     "arl-fivelink": (lambda: check_arl_fivelink() + check_arl_fivelink_pi(),
-                     ["arl_fivelink", "arl_fivelink_pi"]),
+                     ["arl_fivelink", "arl_fivelink_pi", "arl_fivelink_constraints"]),
     "arl-fivelink-epd": (check_arl_fivelink_epd, ["arl_fivelink_epd"]),
     "arl-irl": (check_arl_viapoint, ["arl_viapoint"]),
     "arl-bpg": (check_arl_bpg, ["arl_viapoint_bpg"]),
@@ -1193,7 +1213,7 @@ FIGURES = {
     **{n: {"metrics": REWARD + ["reward_eval_end"]}  # Figs 2.16-2.18 (the claims' upright test)
        for n in ("pendulum_options", "pendulum_hold", "pendulum_kmeans", "pendulum_flat")},
     **{n: {"metrics": REWARD + ["queries"]}  # Figs 4.4-4.6, 4.10-4.11: reward and cumulative queries
-       for n in ("arl_fivelink", "arl_fivelink_pi", "arl_fivelink_epd")},
+       for n in ("arl_fivelink", "arl_fivelink_pi", "arl_fivelink_epd", "arl_fivelink_constraints")},
 }
 
 MECHANISM = """\
