@@ -350,9 +350,9 @@ def newton_terms(v, z: GPData, d2, fit_mean: bool = True):
     kf = s2 * (e + jnp.diag(mf * (JITTER * 100.0**k)))
     li = jax.scipy.linalg.solve_triangular(chol, jnp.eye(n, dtype=dt), lower=True)
     ki = li.T @ li
-    a = ki @ jnp.where(mask, z.y - p.mean, 0.0)
-    f = 0.5 * jnp.sum(jnp.where(mask, z.y - p.mean, 0.0) * a) + jnp.sum(jnp.log(jnp.diagonal(chol))) \
-        + 0.5 * jnp.sum(mf) * jnp.log(2.0 * jnp.pi)
+    resid = jnp.where(mask, z.y - p.mean, 0.0)
+    a = ki @ resid
+    f = 0.5 * resid @ a + jnp.sum(jnp.log(jnp.diagonal(chol))) + 0.5 * jnp.sum(mf) * jnp.log(2.0 * jnp.pi)
     dk = [2.0 * kf] + [kf * r[j] for j in range(nl)]  # kernel derivatives; the noise's is β diag(mask)
     w = [ki @ di for di in dk] + [ki * (beta * mf)[None, :]]  # K⁻¹ Dᵢ
     da = [di @ a for di in dk] + [beta * mf * a]
