@@ -3,16 +3,30 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_ARGS ?=
+# pytest workers for `make test` (pytest-xdist); 0 runs in one process
+WORKERS ?= 2
+FLOOR := .venv-floor
+# numpy/scipy at the floors of pyproject's ranges, the rest resolved by pip within its ranges
+FLOOR_PINS := numpy==2.0.2 scipy==1.14.1
 
-.PHONY: install browser demo test test-slow reproduce bench clean
+.PHONY: install lock browser demo test test-slow test-all check-install reproduce bench clean
 
-$(STAMP): pyproject.toml
+# the exact tested set: requirements.lock constrains every package pyproject's ranges admit
+$(STAMP): pyproject.toml requirements.lock
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install -e '.[test]'
+	$(BIN)/pip install -c requirements.lock -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# re-resolve pyproject's ranges in a fresh environment and write what pip chose as the lock
+lock:
+	rm -rf .venv-lock && $(PY) -m venv .venv-lock && .venv-lock/bin/pip install -q --upgrade pip
+	.venv-lock/bin/pip install -q -e '.[test]'
+	{ echo "# the exact set that CI and the stored results use: make lock re-resolves pyproject.toml"; \
+	  .venv-lock/bin/pip freeze --exclude-editable | grep -iv '^hireps-jax'; } > requirements.lock
+	rm -rf .venv-lock
 
 demo: $(STAMP)
 	$(BIN)/hireps run configs/puddle.toml --seeds 10 --out runs/demo $(DEMO_ARGS)
@@ -23,11 +37,27 @@ browser:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
 	  echo "note: no chromium (apt-get install chromium): the rating page's browser test is skipped"
 
-test: $(STAMP) browser
-	$(BIN)/pytest -q
+# the unit and engine tests (every test not marked slow)
+test: $(STAMP)
+	$(BIN)/pytest -q $(if $(filter 0,$(WORKERS)),,-n $(WORKERS))
 
-test-slow: $(STAMP)
+# the long integration tests: learning curves, the SIGINT and SIGTERM round trips, the browser
+# session, the Ray cluster
+test-slow: $(STAMP) browser
 	$(BIN)/pytest -q -m slow
+
+# everything CI runs
+test-all: test test-slow check-install
+
+# hireps-jax installed from scratch beside numpy and scipy at the floors of its ranges, its
+# numerics tests run there
+check-install:
+	rm -rf $(FLOOR) && $(PY) -m venv $(FLOOR) && $(FLOOR)/bin/pip install -q --upgrade pip
+	$(FLOOR)/bin/pip install -q . $(FLOOR_PINS) 'pytest>=9.2.0,<10'
+	cd tests && ../$(FLOOR)/bin/python -c "import numpy, scipy, jax; print('floor set:', numpy.__version__, scipy.__version__, jax.__version__)"
+	cd tests && ../$(FLOOR)/bin/python -m pytest -q -p no:cacheprovider --rootdir=. -c /dev/null \
+	  test_numpy_reference.py test_dual.py test_policies.py test_options_hmm.py
+	rm -rf $(FLOOR)
 
 reproduce: $(STAMP)
 	$(BIN)/python scripts/reproduce.py
@@ -36,4 +66,4 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench_episodic.py
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) $(FLOOR) runs .pytest_cache

@@ -7,7 +7,9 @@ from hireps_jax import _xla
 _xla.configure()
 
 import enum  # noqa: E402
+import inspect  # noqa: E402
 import os  # noqa: E402
+import re  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -15,8 +17,28 @@ from typing import Annotated, Optional  # noqa: E402
 
 import typer  # noqa: E402
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__,
-                  pretty_exceptions_enable=False)
+# Help texts are rich markup (typer's default where rich is on): `_help` escapes them so
+# that brackets show as written ('hireps-jax[ray]') and joins each paragraph's lines, so
+# that the terminal wraps them rather than the source's line breaks. Only the commands
+# import jax, the experiment modules and what they need (`hireps --help` does not).
+_RICH = typer.core.HAS_RICH
+
+
+def _help(text: str) -> str:
+    paragraphs = inspect.cleandoc(text).split("\n\n")
+    text = "\n\n".join(" ".join(p.split()) for p in paragraphs)
+    return re.sub(r"(?<!\\)\[", r"\\[", text) if _RICH else text
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=_help(__doc__),
+                  pretty_exceptions_enable=False, rich_markup_mode="rich" if _RICH else None)
+
+
+def _command(fn):
+    """A command whose help is its docstring, as `_help` formats it (its first paragraph,
+    one sentence, is what `hireps --help` lists)."""
+    return app.command(help=_help(fn.__doc__))(fn)
+
 
 SEEDS = typer.Option(min=1, help="number of seeds 0..N-1 (default: the config's)")
 ITERATIONS = typer.Option(min=1, help="iterations (default: the config's)")
@@ -25,9 +47,9 @@ OVERWRITE = typer.Option(help="replace the results in the run folder if they bel
 BLOCK = typer.Option(min=1, help="(point, seed) pairs per compiled batch (default: 1 on a CPU, "
                                   "256 on a GPU); part of what a result depends on")
 DEBUG = typer.Option(help="show the traceback of an error")
-BACKEND = typer.Option(help="local: the groups one after another in this process; ray: every "
-                            "group a task on a Ray cluster (pip install 'hireps-jax[ray]'), the "
-                            "same numbers")
+BACKEND = typer.Option(help=_help("local: the groups one after another in this process; ray: every "
+                                  "group a task on a Ray cluster (pip install 'hireps-jax[ray]'), the "
+                                  "same numbers"))  # _help: a help text with brackets
 ADDRESS = typer.Option(help="--backend ray: the cluster to join (e.g. auto, or ray://HOST:10001; "
                             "default: start a local one on this machine's cores)")
 SEEDS_PER_TASK = typer.Option(min=1, help="--backend ray: split each group's seeds into tasks of "
@@ -65,20 +87,33 @@ def _parse_sets(sets: list[str], single: bool = False) -> dict:
     return parsed
 
 
+def _read_config(config, path: Path) -> dict:
+    """The raw TOML of a config file (config.load's reading, without validating)."""
+    import tomllib
+
+    try:
+        return tomllib.loads(config.read_text(path))
+    except tomllib.TOMLDecodeError as err:
+        raise config.ConfigError(f"{path}: malformed TOML: {err}") from None
+
+
 def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optional[int],
              seeds: Optional[int], out: Optional[Path], progress: bool, overwrite: bool,
              block: Optional[int], debug: bool, rating: Optional[dict] = None,
              backend: str = "local", address: Optional[str] = None,
              seeds_per_task: Optional[int] = None):
     """Plan, run and plot; `sets` are --set items, a grid of values (sweep) or single
-    overrides (run). With `rating` (host, port, variant) one seed runs with a person
-    rating on the web page. Every expected failure is one line on stderr (exit 2), Ctrl-C
-    keeps the finished chunks (exit 130)."""
-    from hireps_jax.experiment.config import ConfigError
+    overrides (run). With `rating` (host, port, variant) one seed (of that variant only)
+    runs with a person rating on the web page. Every expected failure is one line on
+    stderr (exit 2), Ctrl-C or SIGTERM keeps the finished chunks and every rating given
+    (exit 130). The config is read and checked before jax is imported."""
+    import copy
+
+    from hireps_jax.experiment import config
 
     try:
         parsed = _parse_sets(sets, single=not grid)
-    except ConfigError as err:
+    except config.ConfigError as err:
         _fail(str(err))
     sweep, overrides = (parsed, {}) if grid else ({}, parsed)
     if iterations is not None:
@@ -86,36 +121,45 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
     if rating is not None:  # one seed, a checkpoint after every iteration
         overrides.update({"arl.rater": "person", "chunk": 1})
         seeds, block = 1, 1
+    expected: tuple = (config.ConfigError, ValueError, OSError)
+    failed_run: tuple = ()  # jax's runtime error, once jax is imported
+    server = None
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
     try:
-        import tomllib
-
-        import jax
-
-        from hireps_jax.experiment import config, plots, store, sweep as sweeps
-        from hireps_jax.experiment.runner import ResourceError
-
-        expected = (config.ConfigError, *sweeps.GROUP_ERRORS, ResourceError, store.RunFolderError,
-                    ValueError, OSError)
-        if backend == "ray":
-            from hireps_jax.experiment import distributed
-
-            expected += (distributed.WorkerMismatch, distributed.WorkerLost)
-        server = None
-        previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
         try:
-            cfg = config.load(config_path, overrides)
+            raw = _read_config(config, config_path)
+            if rating is not None:  # only the rated variant is checked and run
+                from hireps_jax.arl import web
+
+                raw = web.rated_config(raw, overrides, rating["variant"], str(config_path))
+                cfg = config.validate(raw, overrides, source=str(config_path))
+            else:
+                cfg = config.load(config_path, overrides)
+
+            import jax
+
+            from hireps_jax import compile_cache
+            from hireps_jax.experiment import plots, store, sweep as sweeps
+
+            compile_cache.enable()  # a rerun with the same shapes loads its executables
+            from hireps_jax.experiment.runner import ResourceError
+
+            expected += (*sweeps.GROUP_ERRORS, ResourceError, store.RunFolderError)
+            failed_run = (jax.errors.JaxRuntimeError,)
+            if backend == "ray":
+                from hireps_jax.experiment import distributed
+
+                expected += (distributed.WorkerMismatch, distributed.WorkerLost)
             groups = sweeps.plan(cfg, sweep, source=str(config_path))
             for warning in config.warnings({p.label: p.cfg for g in groups for p in g.points}):
                 typer.secho(f"warning: {warning}", fg="yellow", err=True)
             out = out or Path("runs") / cfg.name
-            base = tomllib.loads(config.read_text(config_path))
+            base = copy.deepcopy(raw)
             for key, value in overrides.items():
                 config.set_dotted(base, key, value)
             if sweep:
                 base["sweep"] = sweep
             if rating is not None:
-                from hireps_jax.arl import web
-
                 groups, server = web.attach(groups, out, **rating)
                 server.__enter__()
                 typer.echo(f"rate the outcomes at {server.url} (ratings: {server.session.store.path})", err=True)
@@ -128,7 +172,7 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
             if debug:
                 raise
             _fail(str(err))
-        except jax.errors.JaxRuntimeError as err:  # e.g. out of device memory, a physics time-out
+        except failed_run as err:  # e.g. out of device memory, a physics time-out
             if debug:
                 raise
             lines = [line.strip() for line in str(err).splitlines() if line.strip()]
@@ -138,9 +182,12 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
         finally:
             signal.signal(signal.SIGTERM, previous)
             if server is not None:
-                server.__exit__(None, None, None)
+                server.__exit__(None, None, None)  # stops the session: a waiting query wakes
     except KeyboardInterrupt as stop:
-        typer.secho(getattr(stop, "message", "interrupted"), fg="yellow", err=True)
+        message = getattr(stop, "message", "interrupted")
+        if server is not None:
+            message += f"; every rating given is stored in {server.session.store.path}"
+        typer.secho(message, fg="yellow", err=True)
         sys.stderr.flush()
         sys.stdout.flush()
         os._exit(130)  # do not wait for the computation still running in the background
@@ -148,7 +195,7 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
                f"{record['wall_time_s']:.1f} s in all); plot: {png}")
 
 
-@app.command()
+@_command
 def run(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG", help="TOML experiment config")],
     set_: Annotated[Optional[list[str]], typer.Option(
@@ -169,7 +216,7 @@ def run(
              debug, backend=backend.value, address=address, seeds_per_task=seeds_per_task)
 
 
-@app.command()
+@_command
 def sweep(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG")],
     set_: Annotated[list[str], typer.Option("--set", help="KEY=V1,V2,... (repeatable)")],
@@ -189,10 +236,10 @@ def sweep(
              backend=backend.value, address=address, seeds_per_task=seeds_per_task)
 
 
-@app.command()
+@_command
 def rate(
     config_path: Annotated[Path, typer.Argument(metavar="CONFIG", help='TOML config with setting = "arl"')],
-    variant: Annotated[Optional[str], typer.Option(help="the variant to rate (configs with variants)")] = None,
+    variant: Annotated[Optional[str], typer.Option(help="the variant to rate (needed where the config has several)")] = None,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE override (repeatable)")] = None,
     iterations: Annotated[Optional[int], ITERATIONS] = None,
     out: Annotated[Optional[Path], OUT] = None,
@@ -202,14 +249,17 @@ def rate(
     progress: Annotated[bool, typer.Option(help="show progress")] = True,
     debug: Annotated[bool, DEBUG] = False,
 ):
-    """Active reward learning rated by a person on a local web page (one seed): prints the
-    page's address; every rating is stored in RUN_DIR/ratings.sqlite before it is
-    acknowledged, and rerunning the same command resumes from the stored ratings."""
+    """Active reward learning rated by a person on a local web page (one seed).
+
+    Prints the page's address. A config with several variants needs --variant: only that
+    one is run. Every rating is stored in RUN_DIR/ratings.sqlite before it is acknowledged;
+    Ctrl-C (or SIGTERM) stops the run at once (exit 130), and rerunning the same command
+    resumes from the stored ratings."""
     _execute(config_path, set_ or [], False, iterations, None, out, progress, overwrite, None, debug,
              rating={"host": host, "port": port, "variant": variant})
 
 
-@app.command()
+@_command
 def plot(
     run_dirs: Annotated[list[Path], typer.Argument(metavar="RUN_DIR...")],
     out: Annotated[Optional[Path], typer.Option(
@@ -225,10 +275,25 @@ def plot(
         _fail(str(err))
 
 
-@app.command()
+def _box(low, high) -> str:
+    """An action box as its intervals, a run of n equal ones as `[low, high] x n`."""
+    parts, runs = [], []
+    for interval in zip(map(float, low), map(float, high)):
+        if runs and runs[-1][0] == interval:
+            runs[-1][1] += 1
+        else:
+            runs.append([interval, 1])
+    for (lo, hi), n in runs:
+        parts.append(f"[{lo:g}, {hi:g}]" + (f" x {n}" if n > 1 else ""))
+    return ", ".join(parts)
+
+
+@_command
 def tasks():
-    """List the registered tasks, their parameters and action boxes (actions outside
-    the box are clipped before they are executed; the metric `clipped` counts them)."""
+    """List the registered tasks, their parameters and action boxes.
+
+    Actions outside the box are clipped before they are executed; the metric `clipped`
+    counts them. A box of n equal intervals shows as [low, high] x n."""
     from hireps_jax import registry
     from hireps_jax.options.tabular_rl import TabularWorld
     from hireps_jax.step_task import StepTask
@@ -246,7 +311,7 @@ def tasks():
                        f"{task.n_actions} actions; setting = \"options\"); parameters: {params}")
             continue
         kind = f"step task, {task.n_stages} stage(s)" if isinstance(task, StepTask) else "episodic"
-        box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(task.action_low, task.action_high))
+        box = _box(task.action_low, task.action_high)
         typer.echo(f"{name:20s} {description}\n{'':20s} {kind}; parameters: {params}\n"
                    f"{'':20s} action box: {box}")
 

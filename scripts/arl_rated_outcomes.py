@@ -21,6 +21,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from hireps_jax import compile_cache  # noqa: E402
 from hireps_jax.experiment import config, runner, store, sweep  # noqa: E402
 
 
@@ -38,6 +39,7 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "arl_rated_outcomes.json")
     args = ap.parse_args(argv)
+    compile_cache.enable()  # reruns with the same shapes load their executables
     cfg = config.load(args.config, {"iterations": args.iterations})
     points = {p.label: (g, p) for g in sweep.plan(cfg, source=str(args.config)) for p in g.points}
     unknown = [v for v in args.variants if v not in points]

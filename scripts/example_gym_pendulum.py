@@ -71,6 +71,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hireps_jax import compile_cache  # noqa: E402
 from hireps_jax.experiment import store  # noqa: E402
 from hireps_jax.interfaces.gym_adapter import GymCollector, pendulum_v1_learner  # noqa: E402
 
@@ -126,6 +127,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="JSON record of the iterations")
     args = p.parse_args(argv)
+    compile_cache.enable()  # reruns with the same shapes load their executables
 
     learner = pendulum_v1_learner(
         n_options=args.options, rollouts=args.rollouts, max_steps=args.max_steps,

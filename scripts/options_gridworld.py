@@ -56,6 +56,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hireps_envs import gridworld  # noqa: E402
+from hireps_jax import compile_cache  # noqa: E402
 from hireps_jax.baselines import subgoals as sg  # noqa: E402
 from hireps_jax.experiment import store  # noqa: E402
 from hireps_jax.experiment.verdicts import all_of, mean_diff, print_claims, verdict  # noqa: E402
@@ -416,6 +417,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "options_gridworld")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
+    compile_cache.enable()  # reruns with the same shapes load their executables
     if args.episodes % args.episodes_per_iteration:
         ap.error("--episodes must be a multiple of --episodes-per-iteration")
     for need, name in ((8, "--sweep-options"), (3, "--sweep-em")):

@@ -33,12 +33,14 @@ Measured (claims of §3.5.1):
   2 of the 3 options": the share of trials with exactly 2, Wilson 95 %, same rule);
 - the penalised log-likelihood never decreases (EM's guarantee).
 
-Outputs under --out: summary.json (atomic), imitation.png (Fig 3.2c/d-like: phase plane of
-demonstrations and imitated rollouts by option, θ(t), LL curves of all trials),
-terminations.png (Fig 3.3-like: β_o(θ, θ̇) of trial 0).
+Outputs under --out (default runs/options_imitation of the repository, never the
+committed results/, which scripts/reproduce.py writes with an explicit --out):
+summary.json (atomic), imitation.png (Fig 3.2c/d-like: phase plane of demonstrations and
+imitated rollouts by option, θ(t), LL curves of all trials), terminations.png (Fig 3.3-like:
+β_o(θ, θ̇) of trial 0).
 
     PYTHONPATH=$PWD:$PWD/.pp .venv/bin/python scripts/options_imitation.py \
-        --trials 10 --iterations 30 --out results/options_imitation
+        --trials 10 --iterations 30 --out runs/options_imitation
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hireps_jax import compile_cache  # noqa: E402
 from hireps_jax import features as F  # noqa: E402
 from hireps_jax import options as H  # noqa: E402
 from hireps_jax import registry  # noqa: E402
@@ -289,7 +292,10 @@ def plot_terminations(path, theta, omega, beta, usage, demo_obs, trial: int, abs
 
 # --- main ----------------------------------------------------------------------------------
 
-def main(argv=None) -> dict:
+DEFAULT_OUT = ROOT / "runs" / "options_imitation"  # not results/: that holds the committed run
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--iterations", type=int, default=30)
@@ -302,9 +308,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--angle", choices=("wrapped", "sincos"), default="wrapped")
     ap.add_argument("--no-extra-linear", action="store_true", help="gating features [1, Squared(s)]")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "options_imitation")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                    help="output folder (default: runs/options_imitation of the repository)")
     ap.add_argument("--no-figures", action="store_true")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> dict:
+    args = parser().parse_args(argv)
+    compile_cache.enable()  # reruns with the same shapes load their executables
 
     jax.config.update("jax_enable_x64", True)
     from hireps_jax.experiment import store

@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 import hireps_jax  # noqa: E402,F401  (sets XLA flags)
 from hireps_envs.tetherball import count_modes  # noqa: E402
+from hireps_jax import compile_cache  # noqa: E402
 from hireps_jax import registry  # noqa: E402
 from hireps_jax.experiment import config, plots, store, sweep  # noqa: E402
 from hireps_jax.experiment.verdicts import (  # noqa: E402
@@ -1440,6 +1441,7 @@ def main():
     parser.add_argument("--docs", type=Path, default=DOCS,
                         help="folder of RESULTS.md (its earlier table gives the verdict changes)")
     args = parser.parse_args()
+    compile_cache.enable()  # reruns with the same shapes load their executables
     RESULTS, DOCS = args.results.resolve(), args.docs.resolve()
     if not args.report:
         run_all(args.only or [*EXPERIMENTS, *SCRIPTED], args.seeds, args.iterations, args.block)

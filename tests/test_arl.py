@@ -398,6 +398,7 @@ class Bowl:
         return 1000.0 - 100.0 * jnp.sum((o - jnp.array([0.8, -0.5], o.dtype)) ** 2)
 
 
+@pytest.mark.slow
 def test_bo_direct_rates_every_iteration_and_finds_the_optimum_of_a_bowl():
     from hireps_jax.arl.bo_direct import BoDirect, BoDirectExperiment
     from hireps_jax.experiment.runner import run
@@ -423,8 +424,8 @@ def test_bo_direct_variant_runs_in_the_engine_with_one_rating_per_iteration():
     cfg = config.variants(arl_config())["BO-direct"]
     exp = build.experiment(cfg)
     m, _ = run(exp, np.arange(2), build.hyperparameters(cfg, exp.learner), cfg.iterations)
-    assert cfg.iterations == 50
-    np.testing.assert_array_equal(np.asarray(m["queries"])[0, :, -1], [50, 50])
+    assert cfg.iterations == 3  # arl_config's iterations = 3 replaces the variant's own 50
+    np.testing.assert_array_equal(np.asarray(m["queries"])[0, :, -1], [3, 3])
     assert np.isfinite(np.asarray(m["reward_eval"])).all()
 
 

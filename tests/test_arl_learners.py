@@ -158,6 +158,7 @@ def test_viapoint_variants_learn_and_count_their_user_interactions(variant):
         assert (np.asarray(m["queries_iteration"])[0][:, 1:][full[:, :-1]] == 0).all()
 
 
+@pytest.mark.slow
 def test_bpg_runs_in_the_arl_loop():
     from hireps_jax.experiment import build, config
     from hireps_jax.experiment.runner import run

@@ -11,9 +11,11 @@ import tomllib
 
 import numpy as np
 import pytest
-import ray  # in the test extra, so that `make test` runs these
+import ray  # in the test extra
 
 from hireps_jax.experiment import config, distributed, runner, sweep
+
+pytestmark = pytest.mark.slow  # each test starts a local Ray cluster
 
 BASE = """
 name = "t"

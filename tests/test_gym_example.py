@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "example_gym_pendulum.py"
 RISE = 1.2
@@ -26,6 +27,7 @@ def _example():
     return module
 
 
+@pytest.mark.slow
 def test_example_gym_pendulum_learns(tmp_path, capsys):
     out = tmp_path / "gym_pendulum.json"
     epsilon = 0.5

@@ -77,3 +77,13 @@ def test_metric_helpers():
     theta = np.zeros((2, 100))
     theta[1, -5] = 0.5
     np.testing.assert_array_equal(imit.swings_up(theta), [True, False])
+
+
+def test_default_output_is_runs_not_the_committed_results():
+    root = Path(__file__).resolve().parents[1]
+    assert imit.parser().parse_args([]).out == root / "runs" / "options_imitation"
+    assert not imit.parser().parse_args([]).out.is_relative_to(root / "results")
+    assert imit.parser().parse_args(["--out", "results/x"]).out == Path("results/x")  # only when asked
+    readme = (root / "README.md").read_text()
+    commands = [line for line in readme.splitlines() if "scripts/options_imitation.py" in line and "--out" in line]
+    assert commands and all("--out results/" not in line for line in commands)

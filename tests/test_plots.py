@@ -26,8 +26,9 @@ def _metrics(n, options, rng, offset=0.0):
     }
 
 
-def make_run(root, name, description="Fig 9.9: a test", with_group_configs=True, seed=0):
-    """A run folder: hireps (2 variants, 5 options) and reps (2 variants)."""
+def make_run(root, name, description="Fig 9.9: a test", with_group_configs=True, seed=0, task=None):
+    """A run folder: hireps (2 variants, 5 options) and reps (2 variants), of `task`
+    (a name; None: no task table)."""
     rng = np.random.default_rng(seed)
     run = root / name
     groups = [
@@ -42,6 +43,7 @@ def make_run(root, name, description="Fig 9.9: a test", with_group_configs=True,
             store.write_toml(gdir / "config.toml", {
                 "name": name, "samples_per_iteration": 10,
                 "algorithm": {"name": alg, "options": options},
+                **({"task": {"name": task}} if task else {}),
             })
         record["groups"].append(
             {"dir": gdir.name, "points": [{"label": lab, "hp": {"kappa": 0.9}} for lab in labels]})
@@ -178,6 +180,22 @@ def test_plot_runs_several_folders_new_file_title(tmp_path, monkeypatch):
     labels = titles[1]
     assert len(labels) == 8 and len(set(labels)) == 8
     assert all(lab.startswith(("exp_a: ", "exp_b: ")) for lab in labels)
+
+
+def test_plot_runs_of_different_tasks_warns_naming_them(tmp_path):
+    import warnings
+
+    a = make_run(tmp_path, "a", task="puddle")
+    b = make_run(tmp_path, "b", task="puddle", seed=1)
+    c = make_run(tmp_path, "c", task="fivelink", seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", plots.MixedTasksWarning)
+        plots.plot_runs([a, b])  # one task: no warning
+    with pytest.warns(plots.MixedTasksWarning, match="different tasks") as caught:
+        png = plots.plot_runs([a, c])
+    assert png.exists()  # still plotted
+    message = str(caught[0].message)
+    assert f"{a}: puddle" in message and f"{c}: fivelink" in message
 
 
 def test_run_title_falls_back(tmp_path):

@@ -205,6 +205,7 @@ def start_rate(cfg, out) -> tuple[subprocess.Popen, str]:
 
 @pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("HIREPS_REQUIRE_BROWSER"),
                     reason="needs Debian's chromium (apt-get install chromium; `make test` does it as root)")
+@pytest.mark.slow
 def test_rating_page_end_to_end_in_a_headless_browser(tmp_path):
     """Rate in chromium: the page shows the rollout, the slider moves, the rating is stored
     and acknowledged, the learner goes on; the run is killed after two ratings and the
@@ -256,3 +257,94 @@ def test_rating_page_end_to_end_in_a_headless_browser(tmp_path):
     assert metrics["queries"][0, 0, -1] == len(given)
     assert json.loads((out / "record.json").read_text())["status"] == "complete"
     assert math.isfinite(float(metrics["reward_eval"][0, 0, -1]))
+
+
+def test_stop_wakes_a_waiting_query_at_once_and_refuses_later_ratings_and_queries(tmp_path):
+    s = session(tmp_path)
+    s.store.add(s.run, 0, 0, OUTCOME, 1.0)
+    t, box = asking(s, count=1)
+    assert s.pending()["id"] == 1
+    t0 = time.monotonic()
+    s.stop()
+    t.join(2)
+    assert not t.is_alive() and time.monotonic() - t0 < 1.0
+    assert isinstance(box["error"], web.RatingStopped) and "the 1 ratings so far are stored" in str(box["error"])
+    assert s.pending() is None and s.done
+    status, reply = s.submit(1, 500)
+    assert status == 409 and "stopped" in reply["error"]
+    with pytest.raises(web.RatingStopped):  # no new query is published
+        s.ask(4, 1, True, OUTCOME, POINTS, MARKS)
+    assert float(s.ask(0, 0, True, OUTCOME, POINTS, MARKS)) == 1.0  # stored ones still replay
+    assert len(s.stored()) == 1
+
+
+SIGNAL_CONFIG = """
+name = "rate_signal"
+setting = "arl"
+seeds = 1
+iterations = 3
+samples_per_iteration = 3
+eval_contexts = 1
+
+[task]
+name = "viapoint-dmp"
+
+[algorithm]
+name = "reps"
+
+[hyperparameters]
+epsilon = 1.0
+init_std = 0.3
+
+[arl]
+acquisition = "ucb"
+lam = 0.0
+max_queries = 1
+capacity = 8
+restarts = 1
+gp_solver = "newton"
+rater = "person"
+rater_timeout_s = 300
+"""
+
+
+def pending_query(url, p, deadline_s=120) -> dict:
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline and p.poll() is None:
+        query = json.load(urllib.request.urlopen(url + "api/query", timeout=10))["query"]
+        if query is not None:
+            return query
+        time.sleep(0.05)
+    raise AssertionError(f"no query pending (rc {p.poll()})")
+
+
+@pytest.mark.slow
+def test_sigterm_stops_hireps_rate_while_a_rating_is_due_and_keeps_the_ratings(tmp_path):
+    """SIGTERM (a batch system's stop, like Ctrl-C) while a query waits for its rating: the
+    command exits at once with 130 (not after rater_timeout_s), every given rating is
+    stored and the record says where to resume."""
+    cfg, out = tmp_path / "rate.toml", tmp_path / "run"
+    cfg.write_text(SIGNAL_CONFIG)
+    p, url = start_rate(cfg, out)
+    err = []
+    reader = threading.Thread(target=lambda: err.extend(p.stderr), daemon=True)
+    reader.start()
+    try:
+        assert pending_query(url, p)["id"] == 0
+        assert post(url, {"id": 0, "rating": 640}) == (200, {"stored": 0, "rating": 640.0, "ratings": 1})
+        assert pending_query(url, p)["id"] == 1  # the next iteration's query waits
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(30)
+        took = time.monotonic() - t0
+    finally:
+        p.kill()
+    reader.join(5)
+    text = "".join(err)
+    assert rc == 130 and took < 3.0, (rc, took, text)
+    assert "rerun the same command to resume" in text and "Traceback" not in text, text
+    with RatingStore(web.ratings_path(out)) as store:
+        [run] = {r for (r,) in store._db.execute("SELECT run FROM ratings")}
+        assert [r for _, _, r in store.ratings(run, 0)] == [640.0]
+    record = json.loads((out / "record.json").read_text())
+    assert record["status"] == "interrupted" and record["groups"][0]["iterations_done"] == 1

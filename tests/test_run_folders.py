@@ -2,6 +2,7 @@
 it, records say how a run ended, files are strict JSON with the umask's modes,
 and the CLI fails with one line naming the cause (no traceback)."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -11,10 +12,12 @@ import time
 import tomllib
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from hireps_jax import EpisodicTask, registry
 from hireps_jax.cli import app
 from hireps_jax.experiment import config, store, sweep
 
@@ -244,6 +247,52 @@ def test_cli_run_overrides_and_iterations_without_sweep_labels(tmp_path):
     assert "iterations = 3" in saved and "epsilon = 0.5" in saved
 
 
+def test_stored_config_records_the_seeds_and_iterations_that_ran_and_reruns_into_the_folder(tmp_path):
+    """RUN_DIR/config.toml holds --seeds (not the file's 2) and --iterations (also in the
+    variant that sets its own), so running it into RUN_DIR again reuses the run."""
+    text = BASE + '\n[variants.own]\n"iterations" = 50\n[variants.plain]\n'
+    out = tmp_path / "o"
+    code, output = cli("run", write(tmp_path, text), "--seeds", "3", "--iterations", "2", "--out", out,
+                       "--no-progress")
+    assert code == 0, output
+    saved = tomllib.loads((out / "config.toml").read_text())
+    assert saved["seeds"] == 3 and saved["iterations"] == 2 and saved["variants"]["own"]["iterations"] == 2
+    assert [p["metrics"]["reward"].shape for p in store.load_run(out)] == [(3, 2), (3, 2)]
+    before = (out / "group_000" / "metrics.npz").stat().st_mtime_ns
+    code, output = cli("run", out / "config.toml", "--out", out, "--no-progress")
+    assert code == 0, output  # not refused as another run: every identity matches
+    record = store.load_run_record(out)
+    assert record["seeds"] == 3 and record["status"] == "complete" and len(record["invocations"]) == 2
+    assert (out / "group_000" / "metrics.npz").stat().st_mtime_ns == before  # reused, not recomputed
+
+
+@dataclasses.dataclass(frozen=True)
+class FarTarget(EpisodicTask):
+    """A custom task on the default action box [-1, 1]: reward -|a - target|²."""
+
+    action_dim: int = 2
+    target: float = 3.0
+
+    def reward(self, key, task_state, context, action, iteration):
+        return -jnp.sum((action - self.target) ** 2)
+
+
+def test_a_run_whose_actions_are_mostly_clipped_warns_naming_the_task(tmp_path):
+    """A registered custom task whose optimum (3) lies outside the default box: the run
+    says a warning naming the task and the fix; with the target inside it says none."""
+    registry.register("test-far-target", FarTarget)
+    text = BASE.replace('name = "bimodal"', 'name = "test-far-target"')
+    far = text.replace("options = 2", "options = 2\ninit_mean = [2.0, 2.0]")
+    (metrics,), _, said = execute(tmp_path, far)
+    assert metrics["clipped"].mean() > 0.5
+    (warning,) = [m for m in said if m.startswith("warning:")]
+    assert "task 'test-far-target'" in warning and "[-1, 1]" in warning and "action_low/action_high" in warning
+    (metrics,), _, said = execute(tmp_path, text.replace('"test-far-target"', '"test-far-target"\ntarget = 0.0'),
+                                  out="inside")
+    assert metrics["clipped"].mean() < 0.5 and not [m for m in said if m.startswith("warning:")]
+
+
+@pytest.mark.slow
 def test_sigint_keeps_finished_chunks_and_resumes_to_the_same_numbers(tmp_path):
     """Ctrl-C in the middle of a chunk (~3 s here): the process exits within a second,
     not at the end of the chunk (the message would then say iteration 8), says where

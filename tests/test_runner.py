@@ -215,6 +215,38 @@ def test_episodic_actions_are_clipped_to_the_box():
     assert metrics["reward_eval"][0, 0, -1] == pytest.approx(2.0)
 
 
+def test_a_task_whose_actions_are_mostly_outside_the_default_box_warns():
+    """A custom task on TaskBase's default box [-1, 1] whose optimum lies at 3: most
+    sampled actions are clipped, and `run` says so (ClippingWarning), naming the task and
+    the fix. The same task with that box set on purpose (its own action_low/action_high,
+    as the torque-limited pendulum has) clips as much and is not warned of."""
+    import warnings
+
+    @dataclasses.dataclass(frozen=True)
+    class Far(runner.EpisodicTask):
+        action_dim: int = 2
+
+        def reward(self, key, task_state, context, action, iteration):
+            return -jnp.sum((action - 3.0) ** 2)
+
+    @dataclasses.dataclass(frozen=True)
+    class Limited(Far):
+        action_low = property(lambda self: (-1.0,) * self.action_dim)
+        action_high = property(lambda self: (1.0,) * self.action_dim)
+
+    learner = hireps.reps(2, samples_per_iteration=10, init_mean=(1.0, 1.0))
+    hp = {**learner.hyperparameters(), "init_std": 1.0}
+    with pytest.warns(runner.ClippingWarning) as caught:
+        metrics, _ = runner.run(runner.Experiment(Far(), learner, 10), [0, 1], hp, 6)
+    assert metrics["clipped"].mean() > 0.5
+    (message,) = [str(w.message) for w in caught if w.category is runner.ClippingWarning]
+    assert "task 'Far'" in message and "[-1, 1]" in message and "action_low/action_high" in message
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", runner.ClippingWarning)
+        limited, _ = runner.run(runner.Experiment(Limited(), learner, 10), [0, 1], hp, 6)
+    np.testing.assert_array_equal(limited["clipped"], metrics["clipped"])
+
+
 def test_nan_reward_raises_task_error_naming_task_seed_iteration_and_sample(seeds, batch):
     _, carry = batch  # resume the batch just before the task turns NaN for seeds[1]
     with pytest.raises(runner.TaskError) as err:

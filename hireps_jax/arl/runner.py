@@ -122,6 +122,12 @@ class ArlExperiment:
                 raise ValueError(f"setting = \"arl\" needs a task with outcomes; task "
                                  f"{type(self.task).__name__} has no {attr}()")
 
+    @property
+    def waits_on_host(self) -> bool:
+        """A chunk's host callback waits for a person: the runner calls it from a worker
+        thread so that Ctrl-C and SIGTERM reach the main thread while a rating is due."""
+        return self.ask is not None
+
     def init(self, seed, hp) -> ArlCarry:
         if self.model.person and self.ask is None:
             raise ValueError('arl.rater = "person" is rated on a web page: run the config with '

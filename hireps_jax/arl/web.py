@@ -21,7 +21,9 @@ empty; a second answer to the same query; an answer to a query that is not pendi
 requests from another host than this one when the server is bound to loopback (and
 requests naming another Host, against DNS rebinding). A query that nobody answers within
 `timeout_s` stops the run with `RaterTimeout`; the run's checkpoint and every stored
-rating stay, and the same command resumes it.
+rating stay, and the same command resumes it. `RatingSession.stop` (Ctrl-C, SIGTERM, the
+server's shutdown) wakes a waiting `ask` at once (`RatingStopped`), and no query is asked
+or rating taken after it.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import json
 import logging
 import math
 import threading
+import time
 from importlib import resources
 from pathlib import Path
 
@@ -45,6 +48,21 @@ from hireps_jax.arl.ratings import RatingError, RatingStore
 
 class RaterTimeout(RuntimeError):
     """Nobody rated the pending query in time."""
+
+
+class RatingStopped(RuntimeError):
+    """The session was stopped (Ctrl-C, SIGTERM) while a query waited for its rating."""
+
+
+WAKE_S = 0.25  # a waiting `ask` returns to Python this often, so that signal handlers run
+
+
+class _QuietStop(logging.Filter):
+    """Drops jax's log of a callback that raised RatingStopped (a stopped run's last query:
+    no error of the run, and the traceback would follow the stop's message)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.exc_info and isinstance(record.exc_info[1], RatingStopped))
 
 
 def _loopback(host: str) -> bool:
@@ -73,6 +91,19 @@ class RatingSession:
         self._answer: float | None = None
         self.iteration = 0
         self.done = False
+        self._stopped = threading.Event()
+
+    def stop(self) -> None:
+        """End the session: a waiting `ask` raises RatingStopped at once, later ones
+        before asking, and the page's answers are refused (the stored ratings stay)."""
+        with self._cond:
+            self._stopped.set()
+            self.done = True
+            self._cond.notify_all()
+
+    @property
+    def stopped(self) -> bool:
+        return self._stopped.is_set()
 
     def stored(self) -> list:
         return self.store.ratings(self.run, self.seed)
@@ -98,15 +129,25 @@ class RatingSession:
                               f"stored: the ratings file lost some; rate into another --out folder")
         query = {"id": count, "iteration": self.iteration, "outcome": outcome.tolist(),
                  "points": np.asarray(points).tolist(), "marks": np.asarray(marks).tolist()}
+        stopped = RatingStopped(f"stopped while query {count} (iteration {self.iteration}) waited for "
+                                f"its rating; the {count} ratings so far are stored in {self.store.path}")
         with self._cond:
+            if self.stopped:
+                raise stopped
             self._pending, self._answer = query, None
-            answered = self._cond.wait_for(lambda: self._answer is not None, self.timeout_s)
-            self._pending = None
-            if not answered:
-                raise RaterTimeout(
-                    f"no rating of query {count} (iteration {self.iteration}) within {self.timeout_s:g} s; "
-                    f"the {count} ratings so far are stored in {self.store.path}")
-            return np.asarray(self._answer, outcome.dtype)
+            deadline = time.monotonic() + self.timeout_s
+            try:  # short waits: in the main thread, a signal's handler runs between them
+                while self._answer is None and not self.stopped and (left := deadline - time.monotonic()) > 0:
+                    self._cond.wait(min(left, WAKE_S))
+            finally:
+                self._pending = None
+            if self._answer is not None:  # stored: it counts even if a stop came with it
+                return np.asarray(self._answer, outcome.dtype)
+            if self.stopped:
+                raise stopped
+            raise RaterTimeout(
+                f"no rating of query {count} (iteration {self.iteration}) within {self.timeout_s:g} s; "
+                f"the {count} ratings so far are stored in {self.store.path}")
 
     def pending(self) -> dict | None:
         with self._cond:
@@ -122,6 +163,9 @@ class RatingSession:
             return 400, {"error": f"rating {value:g} is outside the scale [{self.low:g}, {self.high:g}]"}
         with self._cond:
             n = len(self.stored())
+            if self.stopped:
+                return 409, {"error": f"the run has stopped; the {n} ratings given are stored, and "
+                                      "rerunning the same command goes on from them"}
             if not isinstance(query_id, int) or query_id < n:
                 return 409, {"error": f"query {query_id!r} is already rated; {n} ratings are stored"}
             if self._pending is None or self._pending["id"] != query_id:
@@ -174,17 +218,21 @@ class RatingServer:
 
     def __init__(self, session: RatingSession, host: str = "127.0.0.1", port: int = 8765):
         logging.getLogger("werkzeug").setLevel(logging.WARNING)  # not a line per poll
+        callbacks = logging.getLogger("jax._src.callback")
+        if not any(isinstance(f, _QuietStop) for f in callbacks.filters):
+            callbacks.addFilter(_QuietStop())
         self.session = session
         self._server = make_server(host, port, app(session, loopback_only=_loopback(host)), threaded=True)
         self.url = f"http://{host if ':' not in host else f'[{host}]'}:{self._server.server_port}/"
-        self._thread = threading.Thread(target=self._server.serve_forever, name="rating-page", daemon=True)
+        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.1},
+                                        name="rating-page", daemon=True)
 
     def __enter__(self):
         self._thread.start()
         return self
 
     def __exit__(self, *exc):
-        self.session.done = True
+        self.session.stop()  # wakes a query still waiting (an interrupted run)
         self._server.shutdown()
         self._thread.join()
 
@@ -194,10 +242,36 @@ def ratings_path(out: Path) -> Path:
     return Path(out) / "ratings.sqlite"
 
 
+def rated_config(raw: dict, overrides: dict, variant: str | None, source: str = "config") -> dict:
+    """The raw config `hireps rate` runs: one of setting = "arl" (after `overrides`), cut to
+    `variant` where it has variants (several need one), so that only the rated variant is
+    checked and run with a person as its rater. ConfigError otherwise."""
+    from hireps_jax.experiment.config import ConfigError
+
+    setting = overrides.get("setting", raw.get("setting", "episodic"))
+    if setting != "arl":
+        raise ConfigError(f"{source}: not a rating config: `hireps rate` runs configs with setting = "
+                          f"\"arl\" (this one has setting = {json.dumps(setting)}); `hireps run` runs it")
+    variants = raw.get("variants")
+    names = list(variants) if isinstance(variants, dict) else []
+    if variant is not None:
+        if not names:
+            raise ConfigError(f"{source}: --variant {variant!r}: the config has no variants; leave --variant out")
+        if variant not in names:
+            raise ConfigError(f"{source}: --variant {variant!r} is not one of the config's variants: "
+                              f"{', '.join(names)}")
+        return {**raw, "variants": {variant: variants[variant]}}
+    if len(names) > 1:
+        raise ConfigError(f"{source}: a person rates one variant at a time; pass --variant with one of: "
+                          f"{', '.join(names)}")
+    return raw
+
+
 def attach(groups: list, out: Path, host: str = "127.0.0.1", port: int = 8765,
            variant: str | None = None) -> tuple[list, RatingServer]:
-    """The one point of a planned run (`variant` picks it from a config's variants) with
-    a person as its rater: the groups to execute and the (not yet started) page."""
+    """The one point of a planned run (`variant` picks it from a config's variants; plan
+    the config of `rated_config` so that only that one is built) with a person as its
+    rater: the groups to execute and the (not yet started) page."""
     from hireps_jax.experiment import sweep
 
     labels = [p.label for g in groups for p in g.points]

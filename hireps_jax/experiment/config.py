@@ -4,20 +4,29 @@ A config names a task, an algorithm with its static settings, the traced
 hyperparameters (batched by sweeps) and optional named variants, each a table of
 dotted overrides of the base config (e.g. ``"algorithm.name" = "reps"``). Every
 error names the file, the field and the allowed values.
+
+Overrides (the command line's ``--set``, ``--iterations``) change the base config: a
+variant that sets a key itself keeps its own value (`warnings` says so), except the
+run-wide keys of `RUN_WIDE` (``iterations``, ``seeds``, ``chunk``), which an override
+sets for every variant.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_serializer, model_validator
 
 ALGORITHMS = ("hireps", "reps", "cma_es", "xnes", "snes", "pibb", "bpg")
+# keys of the run rather than of a variant: an override of one (`--iterations 5`) applies
+# to every variant, replacing a variant's own value (see `set_dotted`)
+RUN_WIDE = ("iterations", "seeds", "chunk")
 
 
 class ConfigError(ValueError):
@@ -211,6 +220,11 @@ class ExperimentConfig(_AddedWhenSet):
     hyperparameters: Hyperparameters = Field(default_factory=Hyperparameters)
     variants: dict[str, dict[str, Any]] = Field(default_factory=dict)
     arl: ArlConfig | None = None
+    # not part of the config's values (dumps, identities): the overrides `validate` applied,
+    # and on a variant (and its planned points) those of its parent's overrides that the
+    # variant's own value replaced, {key: (override, the variant's value)} (`warnings`)
+    _overrides: dict[str, Any] = PrivateAttr(default_factory=dict)
+    _kept: dict[str, tuple[Any, Any]] = PrivateAttr(default_factory=dict)
 
     def static_key(self) -> str:
         """Everything that fixes shapes or code paths (i.e. all but hyperparameters)."""
@@ -249,6 +263,17 @@ def warnings(points: dict[str, ExperimentConfig]) -> list[str]:
     """Settings of the planned points (label → resolved config) that are valid but
     probably not what was meant."""
     out = []
+    kept: dict[str, list[str]] = {}
+    for label, pcfg in points.items():
+        for key, (value, own) in pcfg._kept.items():
+            kept.setdefault(f"{key} = {_show(value)}", []).append(f"{label!r} ({_show(own)})")
+    for override, where in kept.items():
+        out.append(
+            f"the override {override} does not reach point{'s' if len(where) > 1 else ''} "
+            f"{', '.join(where)}: a variant that sets a key itself keeps its own value (only "
+            f"{', '.join(RUN_WIDE)} are set for every variant); edit the variant in the config "
+            "to change it"
+        )
     for label, pcfg in points.items():
         kappa = pcfg.hyperparameters.kappa
         if pcfg.algorithm.entropy == "relative" and pcfg.algorithm.name == "hireps" and 1 < kappa < math.inf:
@@ -271,21 +296,141 @@ def validate(raw: dict, overrides: dict[str, Any] | None = None, source="config"
     except pydantic.ValidationError as err:
         raise ConfigError(_format(err, source)) from None
     _check_semantics(cfg, source)
+    cfg._overrides = dict(overrides or {})
     return cfg
 
 
 def variants(cfg: ExperimentConfig, source="config") -> dict[str, ExperimentConfig]:
-    """The named variants of a config (or {name: cfg} when it has none)."""
+    """The named variants of a config (or {name: cfg} when it has none). A variant that
+    sets a key the config was overridden in keeps its own value (but not of a RUN_WIDE
+    key: `set_dotted` replaced those); its `_kept` says which."""
     if not cfg.variants:
         return {cfg.name: cfg}
     base = cfg.model_dump(exclude={"variants"})
-    return {
-        label: validate(base, overrides, source=f"{source} [variants.{label}]")
-        for label, overrides in cfg.variants.items()
-    }
+    out = {}
+    for label, overrides in cfg.variants.items():
+        vcfg = validate(base, overrides, source=f"{source} [variants.{label}]")
+        own = vcfg.model_dump()
+        vcfg._kept = {key: (value, get_dotted(own, key)) for key, value in cfg._overrides.items()
+                      if key not in RUN_WIDE and _sets(overrides, key) and get_dotted(own, key) != value}
+        out[label] = vcfg
+    return out
+
+
+def _sets(table: dict, key: str) -> bool:
+    """Whether a variant's table of dotted overrides sets `key` (or a table above or below it)."""
+    return any(k == key or k.startswith(key + ".") or key.startswith(k + ".") for k in table)
+
+
+MISSING = object()
+
+
+def get_dotted(raw: dict, key: str, default: Any = MISSING) -> Any:
+    node = raw
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return default
+        node = node[part]
+    return node
+
+
+def _show(value: Any) -> str:
+    return "MISSING" if value is MISSING else repr(value) if isinstance(value, str) else str(value)
+
+
+# how a label states a value, "κ=0.9": a symbol → the keys it may stand for (several: it is
+# read as the one whose value it states, and left alone when it states none of them); a
+# key's own dotted name and its last part (where unique) work too (`relabel`)
+SYMBOLS = {
+    "κ̃": ("hyperparameters.kappa",),
+    "κ": ("hyperparameters.kappa", "arl.epd_kappa"),
+    "ε": ("hyperparameters.epsilon",),
+    "λ": ("arl.lam",),
+    "ξ": ("arl.xi",),
+    "α": ("hyperparameters.alpha",),
+    "η": ("hyperparameters.eta",),
+    "γ": ("hyperparameters.gamma",),
+}
+_NUMBER = r"∞|[-+]?(?:inf|\d+(?:\.\d*)?(?:[eE][-+]?\d+)?|\.\d+)"
+
+
+def _label_names() -> dict[str, tuple[str, ...]]:
+    """SYMBOLS plus every numeric setting by its dotted key and (where no other section has
+    it) its last part; not `seeds`, which the command line gives beside the config."""
+    sections = {"": ExperimentConfig, "algorithm.": AlgorithmConfig,
+                "hyperparameters.": Hyperparameters, "arl.": ArlConfig}
+    keys = [prefix + name for prefix, model in sections.items() for name, field in model.model_fields.items()
+            if name != "seeds" and re.search(r"\b(int|float)\b", str(field.annotation))
+            and "bool" not in str(field.annotation)]
+    last = {}
+    for key in keys:
+        last.setdefault(key.split(".")[-1], []).append(key)
+    names = dict(SYMBOLS)
+    names.update({key: (key,) for key in keys})
+    names.update({name: tuple(ks) for name, ks in last.items() if len(ks) == 1 and name not in names})
+    return names
+
+
+_LABEL_NAMES: dict[str, tuple[str, ...]] = {}
+
+
+def _states(token: str, actual: float) -> bool:
+    """Whether the number `token` of a label is `actual`, to the digits it shows."""
+    if token.lstrip("+-") in ("∞", "inf"):
+        return actual == (-math.inf if token.startswith("-") else math.inf)
+    stated = float(token)
+    if not math.isfinite(actual):
+        return False
+    mantissa = re.split("[eE]", token)[0]
+    digits = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    scale = 10.0 ** int(re.split("[eE]", token)[1]) if re.search("[eE]", token) else 1.0
+    return abs(actual - stated) <= 0.5 * 10.0 ** -digits * scale + 1e-12 * abs(stated)
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def relabel(label: str, cfg: ExperimentConfig) -> str:
+    """`label` with every value it states (`κ=0.9`, `λ = 1.1`, `epsilon=0.5`: a symbol of
+    SYMBOLS or a setting's name, "=", a number) that `cfg` does not have replaced by the
+    one it has, so that a variant named by the base config's κ = 0.9 and run with
+    `--set hyperparameters.kappa=1.5` is called κ=1.5; a label that states the right
+    values (or no values) comes back unchanged."""
+    if "=" not in label:
+        return label
+    if not _LABEL_NAMES:
+        _LABEL_NAMES.update(_label_names())
+    dump = cfg.model_dump(exclude={"variants"})
+    names = "|".join(re.escape(n) for n in sorted(_LABEL_NAMES, key=len, reverse=True))
+    pattern = re.compile(rf"(?<![\w.])({names})(\s*=\s*)({_NUMBER})(?![\w.])")
+
+    def fix(m: re.Match) -> str:
+        name, eq, token = m.groups()
+        values = [v for v in (_number(get_dotted(dump, k, None)) for k in _LABEL_NAMES[name]) if v is not None]
+        if not values or any(_states(token, v) for v in values) or len(values) > 1:
+            return m.group(0)
+        (value,) = values
+        if math.isinf(value):
+            shown = ("-" if value < 0 else "") + ("∞" if "∞" in token else "inf")
+        else:
+            shown = f"{value:g}"
+            if "." in token and not re.search("[.e]", shown):  # 2.0 where the label wrote 1.1
+                shown += ".0"
+        return f"{name}{eq}{shown}"
+
+    return pattern.sub(fix, label)
 
 
 def set_dotted(raw: dict, key: str, value: Any, source="config") -> None:
+    """Set the dotted `key` of a raw config to `value`. A run-wide key (RUN_WIDE) set at the
+    top of a config with variants replaces the variants' own values of it as well: after
+    `--iterations 5` every variant runs 5 iterations, and the config written to the run
+    folder says so."""
+    if key in RUN_WIDE and isinstance(raw.get("variants"), dict):
+        for table in raw["variants"].values():
+            if isinstance(table, dict) and key in table:
+                table[key] = value
     parts = key.split(".")
     node = raw
     for part in parts[:-1]:

@@ -14,6 +14,7 @@ import io
 import re
 import textwrap
 import tomllib
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -67,6 +68,10 @@ _PATTERNS = (
 LINESTYLES = ("-", "--", ":", "-.")
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 UNKNOWN = "?"
+
+
+class MixedTasksWarning(UserWarning):
+    """`plot_runs` was given run folders of different tasks: one axis, incomparable returns."""
 
 
 class Style(NamedTuple):
@@ -245,7 +250,7 @@ def _read_toml(path: Path) -> dict:
 def annotate(points: list[dict], run_dir: Path) -> list[dict]:
     """Add what the points' group configs say: algorithm (name; parsed from the
     label if the config is missing), options, setting, episodes_per_iteration
-    (samples_per_iteration: episodes or rollouts) and block_at."""
+    (samples_per_iteration: episodes or rollouts), block_at and task (its name)."""
     out, cache = [], {}
     for p in points:
         if p["group"] not in cache:
@@ -258,6 +263,7 @@ def annotate(points: list[dict], run_dir: Path) -> list[dict]:
             "setting": cfg.get("setting", "episodic") if cfg else None,
             "episodes_per_iteration": cfg.get("samples_per_iteration"),
             "block_at": cfg.get("task", {}).get("block_at"),
+            "task": cfg.get("task", {}).get("name"),
         }
         out.append({**p, **{k: v for k, v in extra.items() if v is not None}})
     return out
@@ -289,12 +295,21 @@ def plot_runs(run_dirs: list[Path], out: Path | None = None, *, metrics=None,
               x: str = "iteration") -> Path:
     """Plot one or several run folders into one figure, titled by their configs'
     descriptions (joined by " vs "); default `out`: `default_out(run_dirs)`. With
-    several folders each label starts with the folder name."""
-    points = []
+    several folders each label starts with the folder name; folders of different tasks
+    are plotted too, with a MixedTasksWarning (`warnings.warn`) naming each one's task."""
+    points, tasks = [], {}
     for d in run_dirs:
         prefix = f"{Path(d).name}: " if len(run_dirs) > 1 else ""
-        points += [{**p, "label": prefix + p["label"]}
-                   for p in annotate(store.load_run(Path(d)), Path(d))]
+        mine = annotate(store.load_run(Path(d)), Path(d))
+        tasks[str(d)] = {p["task"] for p in mine if p.get("task")} or (
+            {_read_toml(Path(d) / "config.toml").get("task", {}).get("name")} - {None})
+        points += [{**p, "label": prefix + p["label"]} for p in mine]
+    known = {d: t for d, t in tasks.items() if t}
+    if len({frozenset(t) for t in known.values()}) > 1:
+        shown = "; ".join(f"{d}: {', '.join(sorted(map(str, t)))}" for d, t in known.items())
+        warnings.warn(f"the run folders are of different tasks ({shown}); their curves share one "
+                      "axis per metric, though returns of different tasks are not comparable: plot "
+                      "each folder on its own", MixedTasksWarning, stacklevel=2)
     if not points:
         raise FileNotFoundError(f"no finished results in {', '.join(map(str, run_dirs))}")
     title = " vs ".join(run_title(d) for d in run_dirs)

@@ -24,6 +24,7 @@ import functools
 import sys
 import threading
 import time
+import warnings
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -31,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hireps_jax.learner import Learner
-from hireps_jax.task import EpisodicTask
+from hireps_jax.task import EpisodicTask, TaskBase
 
 
 class Carry(NamedTuple):
@@ -244,6 +245,44 @@ class RewardModelError(RuntimeError):
     """The reward model's GP could not factorise its Gram matrix (active reward learning)."""
 
 
+class ClippingWarning(UserWarning):
+    """Most actions of a run were clipped to TaskBase's default box (`clipping_warnings`)."""
+
+
+CLIPPED_WARNING = 0.5  # a point whose mean `clipped` fraction exceeds this is warned of
+
+
+def default_box(task) -> bool:
+    """Whether `task` has TaskBase's action box [-1, 1] per dimension: it sets neither
+    action_low/action_high nor clip of its own (a box it sets is its actions' range)."""
+    return isinstance(task, TaskBase) and all(
+        getattr(type(task), k, None) is TaskBase.__dict__[k] for k in ("action_low", "action_high", "clip"))
+
+
+def clipping_warnings(metrics: dict, task, labels=None, name: str | None = None) -> list[str]:
+    """A message if the points (P of the metrics (P, S, T)) of a task on the default box
+    (`default_box`) had more than CLIPPED_WARNING of their action entries (the metric
+    `clipped`, averaged over seeds and iterations) clipped: the box is then not the range of
+    the task's actions. A task with a box of its own is not warned of (the torque-limited
+    pendulum clips most of its commands by design); neither is a run without `clipped`."""
+    if "clipped" not in metrics or np.size(metrics["clipped"]) == 0 or not default_box(task):
+        return []
+    x = np.asarray(metrics["clipped"], float)
+    share = x.reshape(x.shape[0], -1).mean(axis=1)
+    bad = [i for i, f in enumerate(share) if f > CLIPPED_WARNING]
+    if not bad:
+        return []
+    name = name or task.name
+    labels = labels if labels is not None else [str(i) for i in range(len(share))]
+    if len(share) == 1:
+        what = f"{share[0]:.0%} of the sampled action entries"
+    else:
+        what = "most sampled action entries at " + ", ".join(f"point {labels[i]!r} ({share[i]:.0%})" for i in bad)
+    return [f"task {name!r}: {what} were clipped to the default action box [-1, 1] (the task sets "
+            "no box of its own), so most samples act as the box's edges; set action_low/action_high "
+            "on the task (properties of its class) to the range its actions need"]
+
+
 def first_nonfinite(rewards: jax.Array) -> jax.Array:
     """(sample, decision step) of the first non-finite entry of rewards (N,) or
     (N, K), or (-1, -1) when all are finite (the metric `bad_reward`)."""
@@ -386,6 +425,7 @@ def run(
     progress: bool = False,
     block: int | None = None,
     desc: str = "",
+    warn_clipping: bool = True,
 ):
     """Run `iterations` iterations for every (sweep point, seed), `chunk` at a time.
 
@@ -404,6 +444,8 @@ def run(
       on_chunk: called after each chunk with (next iteration, carry, metrics so far),
         e.g. to checkpoint.
       desc: what the progress display calls this run (e.g. "group 2/3").
+      warn_clipping: a ClippingWarning (`warnings.warn`) if most actions of a point were
+        clipped to the default box of a task that sets none (`clipping_warnings`).
     Returns:
       (metrics dict of numpy arrays (P, S, T, ...), final carry (P, S, ...)).
     """
@@ -446,20 +488,24 @@ def run(
     finally:
         if bar is not None:
             bar.close()
-    return _concat(parts), blocks.join(carries)
+    metrics = _concat(parts)
+    for message in clipping_warnings(metrics, experiment.task, labels) if warn_clipping else ():
+        warnings.warn(message, ClippingWarning, stacklevel=2)
+    return metrics, blocks.join(carries)
 
 
 def _run_chunk(batched, blocks, carries, t, end, length, bar):
     """Iterations t .. end - 1 of every block, at most IN_FLIGHT calls queued per device."""
     outs, limit, step = [], IN_FLIGHT * len(set(blocks.devices)), (end - t) / blocks.n
     bounds = blocks.scalars(t, end)
+    call = _from_worker if getattr(batched.experiment, "waits_on_host", False) else _direct
     for b in range(blocks.n):
         if b >= limit:
             _wait(outs[b - limit], bar, step)
         dev = blocks.devices[b]
         start_end = bounds[dev]
-        outs.append(batched.chunk(carries[b], blocks.hp_on_device[b], start_end[0], start_end[1],
-                                  length, dev))
+        outs.append(call(batched.chunk, carries[b], blocks.hp_on_device[b], start_end[0], start_end[1],
+                         length, dev))
     for out in outs[max(0, blocks.n - limit):]:
         _wait(out, bar, step)
     metrics = blocks.join([jax.tree.map(np.asarray, o[1]) for o in outs])
@@ -467,6 +513,35 @@ def _run_chunk(batched, blocks, carries, t, end, length, bar):
 
 
 POLL = 0.02  # seconds between checks for Ctrl-C while a block call runs
+
+
+def _direct(fn, *args):
+    return fn(*args)
+
+
+def _from_worker(fn, *args):
+    """fn(*args) called from a worker thread while this one waits on an event (Ctrl-C
+    gets through every POLL seconds): for an experiment whose host callback waits (a
+    person's rating, `waits_on_host`), which the CPU runs in the calling thread, and the
+    whole call with it, beyond the reach of a signal handler."""
+    x64, precision = jax.config.jax_enable_x64, jax.config.jax_default_matmul_precision
+    done, box = threading.Event(), {}
+
+    def work():
+        try:
+            with jax.enable_x64(x64), jax.default_matmul_precision(precision):
+                box["out"] = fn(*args)
+        except BaseException as err:  # noqa: BLE001 - raised again in the caller's thread
+            box["error"] = err
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="hireps-chunk", daemon=True).start()
+    while not done.wait(POLL):
+        pass
+    if "error" in box:
+        raise box["error"]
+    return box["out"]
 
 
 def _wait(tree, bar, advance):

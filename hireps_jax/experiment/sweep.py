@@ -37,7 +37,7 @@ import numpy as np
 
 from hireps_jax.experiment import build, config, store
 from hireps_jax.experiment.runner import (
-    PhysicsError, RewardModelError, SolverError, TaskError, default_block, run,
+    PhysicsError, RewardModelError, SolverError, TaskError, clipping_warnings, default_block, run,
 )
 
 # a group's own numerical failure: recorded, and the other groups go on
@@ -60,7 +60,10 @@ class Group:
 
 
 def plan(cfg: config.ExperimentConfig, sweep: dict[str, list[Any]] | None = None, source="config"):
-    """Groups of points for every variant × every combination of the sweep values."""
+    """Groups of points for every variant × every combination of the sweep values. A point
+    is labelled by its variant's name (with each value the name states corrected to the
+    point's own, `config.relabel`: "κ=0.9" becomes "κ=1.5" under an override or a sweep of
+    κ) and its sweep values."""
     sweep = sweep or {}
     groups: dict[str, Group] = {}
     for vlabel, vcfg in config.variants(cfg, source).items():
@@ -68,8 +71,10 @@ def plan(cfg: config.ExperimentConfig, sweep: dict[str, list[Any]] | None = None
         for combo in itertools.product(*sweep.values()):
             overrides = dict(zip(sweep, combo))
             pcfg = config.validate(base, overrides, source=source)
+            pcfg._kept = {k: v for k, v in vcfg._kept.items() if k not in overrides}  # a sweep wins
             suffix = " ".join(f"{k.split('.')[-1]}={v}" for k, v in overrides.items())
-            label = f"{vlabel} {suffix}".strip() if cfg.variants or not suffix else suffix
+            name = config.relabel(vlabel, pcfg)
+            label = f"{name} {suffix}".strip() if cfg.variants or not suffix else suffix
             key = pcfg.static_key()
             if key not in groups:
                 groups[key] = Group(pcfg, [], build.experiment(pcfg))
@@ -127,6 +132,10 @@ def execute(
     group too; its wall time sums over invocations. `backend = "ray"` runs the
     groups (split into tasks of `seeds_per_task` seeds) on the Ray cluster at
     `address` (None: a local one on this machine's cores), with the same numbers.
+    `base` (the config as given, with its overrides) is written to `out/config.toml` with
+    `seeds` = the seeds run, so that running that file into `out` again reuses the run.
+    A point whose actions were mostly clipped to the default box of a task that sets none is
+    said (`say`) as a warning (`runner.clipping_warnings`).
     """
     if seeds < 1:
         raise ValueError(f"seeds must be at least 1 (got {seeds})")
@@ -159,8 +168,8 @@ def execute(
             store.write_json(out / "record.json", store.jsonable(record))
 
     save("running")  # the record first: a folder with it is recognisably a run folder
-    if out is not None and base is not None:
-        store.write_toml(out / "config.toml", base)
+    if out is not None and base is not None:  # with the seed count that runs (e.g. --seeds)
+        store.write_toml(out / "config.toml", {**base, "seeds": seeds})
     try:
         if backend == "local":
             results, failures = _run_local(groups, ids, seeds, block, out, progress, say, record, save)
@@ -183,6 +192,11 @@ def execute(
     except Exception as err:
         save("failed", error=f"{type(err).__name__}: {err}")
         raise
+    for group, metrics in zip(groups, results):
+        if metrics is not None:
+            for message in clipping_warnings(metrics, getattr(group.experiment, "task", None),
+                                             [p.label for p in group.points], group.cfg.task.name):
+                say(f"warning: {message}")
     if failures:
         message = failure_report(record, failures)
         save("failed", error=message, failed=[record["groups"][i]["dir"] for i, _ in failures])
@@ -334,6 +348,7 @@ def _run_group(group: Group, ident: dict, seed_ids, block: int, gdir: Path | Non
     metrics, _ = run(
         exp, seed_ids, hp, cfg.iterations, cfg.chunk, labels=labels, carry=carry,
         start=start, on_chunk=checkpoint, progress=progress, block=block, desc=where,
+        warn_clipping=False,  # execute warns of the whole group (the ray backend's parts too)
     )
     metrics = _join(done, metrics)
     if gdir is not None:
