@@ -12,6 +12,7 @@ from hireps_jax import _xla
 def env(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     monkeypatch.delenv("HIREPS_XLA_FLAGS", raising=False)
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     return monkeypatch
 
 
@@ -42,3 +43,22 @@ def test_user_setting_wins_and_opt_out(env):
     env.setenv("HIREPS_XLA_FLAGS", "0")
     _xla.configure("0.10.2")
     assert "XLA_FLAGS" not in os.environ
+
+
+def test_openblas_single_threaded_unless_the_user_says_otherwise(env):
+    _xla.configure("0.10.2")
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "1"
+    env.setenv("OPENBLAS_NUM_THREADS", "2")
+    _xla.configure("0.10.2")
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "2"
+
+
+def test_the_package_and_the_cli_set_it_on_import():
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    code = "import {0}, os; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    for module in ("hireps_jax", "hireps_jax.cli"):
+        out = subprocess.run([sys.executable, "-c", code.format(module)], env=env, capture_output=True, text=True)
+        assert out.returncode == 0 and out.stdout.strip() == "1", (module, out.stderr)
