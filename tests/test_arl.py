@@ -75,12 +75,17 @@ def rated_world(n=40, sd=20.0, seed=0, offset=1000.0):
     return gp.GPData(jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32), jnp.ones(n, bool))
 
 
+# gp.fit as the learners call it, inside one compiled program (called eagerly, its
+# preparation would compile op by op)
+fit = jax.jit(gp.fit, static_argnames=("ard", "mean", "restarts", "steps", "solver"))
+
+
 def test_fit_recovers_the_rater_noise_and_a_zero_mean_extrapolates_to_zero():
     d = rated_world()
     key = jax.random.PRNGKey(0)
-    fitted = gp.fit(key, d, ard=True)
-    centred = gp.fit(key, d, mean="centred")
-    zero = gp.fit(key, d, mean="zero")
+    fitted = fit(key, d, ard=True)
+    centred = fit(key, d, mean="centred")
+    zero = fit(key, d, mean="zero")
     sd = lambda p: float(jnp.sqrt(p.noise))  # noqa: E731
     assert 10.0 < sd(fitted) < 35.0 and 10.0 < sd(centred) < 35.0, (sd(fitted), sd(centred))
     far = jnp.array([[6.0, -6.0]], jnp.float32)  # far from every rated outcome
@@ -97,7 +102,7 @@ def test_fit_vmaps_over_seeds_with_different_numbers_of_ratings():
     d = rated_world(n=30)
     masks = jnp.stack([jnp.arange(30) < 30, jnp.arange(30) < 18])
     batch = jax.vmap(lambda m, k: gp.fit(k, d._replace(mask=m)))(masks, jax.random.split(jax.random.PRNGKey(1), 2))
-    alone = gp.fit(jax.random.split(jax.random.PRNGKey(1), 2)[1], gp.GPData(d.x[:18], d.y[:18], jnp.ones(18, bool)))
+    alone = fit(jax.random.split(jax.random.PRNGKey(1), 2)[1], gp.GPData(d.x[:18], d.y[:18], jnp.ones(18, bool)))
     np.testing.assert_allclose(batch.log_noise[1], alone.log_noise, rtol=1e-3, atol=1e-3)
     np.testing.assert_allclose(batch.mean[1], alone.mean, rtol=1e-4)
 

@@ -137,6 +137,7 @@ def viapoint_config(**over):
     return config.load("configs/arl_viapoint.toml", {**base, **over})
 
 
+@pytest.mark.slow  # two engine runs of the 20-D via-point task
 @pytest.mark.parametrize("variant", ["IRL 2VP 5", "ARL 1VP 5"])
 def test_viapoint_variants_learn_and_count_their_user_interactions(variant):
     from hireps_jax.experiment import build, config

@@ -7,6 +7,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from hireps_jax import options as H
 from hireps_jax import registry
@@ -19,6 +20,7 @@ imit = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(imit)
 
 
+@pytest.mark.slow  # EM on the pendulum demonstrations and their rollouts
 def test_em_on_five_demonstrations_raises_the_likelihood_and_rollouts_are_finite():
     with jax.enable_x64(True):
         task = registry.make("pendulum-torque")

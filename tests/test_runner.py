@@ -271,7 +271,8 @@ def device_case(case):
     return exp, range(20), build.hyperparameters(cfg, exp.learner), 3, 3
 
 
-@pytest.mark.parametrize("devices, case", [(2, "quadratic"), (4, "quadratic"), (2, "puddle REPS")])
+@pytest.mark.parametrize("devices, case", [(2, "quadratic"), pytest.param(4, "quadratic", marks=pytest.mark.slow),
+                                           (2, "puddle REPS")])
 def test_several_devices_give_the_numbers_of_one(tmp_path, devices, case):
     """Blocks dealt out to several (CPU host) devices run the program of one device:
     the metrics are bit-identical to a one-device run (the quadratic task with 5
