@@ -54,7 +54,7 @@ test-all: test test-slow check-install
 check-install:
 	rm -rf $(FLOOR) && $(PY) -m venv $(FLOOR) && $(FLOOR)/bin/pip install -q --upgrade pip
 	$(FLOOR)/bin/pip install -q . $(FLOOR_PINS) 'pytest>=9.2.0,<10'
-	cd tests && ../$(FLOOR)/bin/python -c "import numpy, scipy, jax; print('floor set:', numpy.__version__, scipy.__version__, jax.__version__)"
+	cd tests && ../$(FLOOR)/bin/python -c "import numpy, scipy, jax, hireps_jax; print('floor set:', numpy.__version__, scipy.__version__, jax.__version__, hireps_jax.__file__)"
 	cd tests && ../$(FLOOR)/bin/python -m pytest -q -p no:cacheprovider --rootdir=. -c /dev/null \
 	  test_numpy_reference.py test_dual.py test_policies.py test_options_hmm.py
 	rm -rf $(FLOOR)

@@ -12,22 +12,9 @@ import pytest
 
 from hireps_jax import compile_cache
 from hireps_jax.experiment import store
+from test_config_cli import BASE as CONFIG  # a 2-option HiREPS run of the bimodal bandit
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = """
-name = "cached"
-seeds = 3
-iterations = 4
-samples_per_iteration = 10
-chunk = 2
-[task]
-name = "bimodal"
-[algorithm]
-name = "hireps"
-options = 2
-[hyperparameters]
-epsilon = 1.0
-"""
 # runs the CLI and prints the compilation cache's events (jax.monitoring) on exit
 DRIVER = """
 import atexit, json, sys
