@@ -120,7 +120,8 @@ def plot(person: dict, expert: dict, path: Path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "arl_fivelink_person.toml")
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "arl_human")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "arl_human",
+                    help="output folder (results/ is written only when named here)")
     ap.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
     ap.add_argument("--shots", default="5", help="further queries to screenshot, comma-separated")
     ap.add_argument("--sd", type=float, default=20.0, help="noise of the stand-in's judgement")

@@ -2,10 +2,10 @@
 variants of an `arl` config for a few iterations (programmatic API, CPU is enough) and
 counts, per seed, the ratings the reward model holds and the distinct outcomes among
 them (rounded to 1e-6). Written for the diagnosis of PI without sparse sampling in
-docs/RESULTS.md (arl-fivelink): it saves results/arl_rated_outcomes.json, which
-scripts/reproduce.py reads.
+docs/RESULTS.md (arl-fivelink): its run for the diagnosis is results/arl_rated_outcomes.json,
+which scripts/reproduce.py reads (default output: runs/arl_rated_outcomes.json).
 
-    .venv/bin/python scripts/arl_rated_outcomes.py
+    .venv/bin/python scripts/arl_rated_outcomes.py --out results/arl_rated_outcomes.json
     .venv/bin/python scripts/arl_rated_outcomes.py --config configs/arl_fivelink_pi.toml \\
         --variants "λ=1.1" "unconstrained" --seeds 4 --iterations 4 --out /tmp/rated.json
 """
@@ -37,7 +37,8 @@ def main(argv=None):
     ap.add_argument("--variants", nargs="+", default=["λ=1.1", "λ=1.1, not sparse"])
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--iterations", type=int, default=4)
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "arl_rated_outcomes.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "arl_rated_outcomes.json",
+                    help="output file (results/ is written only when named here)")
     args = ap.parse_args(argv)
     compile_cache.enable()  # reruns with the same shapes load their executables
     cfg = config.load(args.config, {"iterations": args.iterations})

@@ -414,7 +414,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--q-init", type=float, default=R.Hyper().q_init, help="initial Q and LSTDQ ridge target")
     ap.add_argument("--main-only", action="store_true", help="the five methods in the three worlds, no sweeps")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "options_gridworld")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "options_gridworld",
+                    help="output folder (results/ is written only when named here)")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     compile_cache.enable()  # reruns with the same shapes load their executables

@@ -70,3 +70,13 @@ def test_changes_read_the_previous_table(tmp_path):
     lines = R.changes(rows, previous)
     assert lines == ["- a #2: does not hold → holds (check now counts q)",
                      "- c #1: new row → holds", "- 1 row(s) keep their verdict."]
+
+
+def test_no_script_writes_into_the_committed_results_by_default():
+    """results/ is written by scripts/reproduce.py (which names --out) or when a user names it."""
+    import re
+
+    scripts = sorted((Path(__file__).resolve().parents[1] / "scripts").glob("*.py"))
+    defaults = {p.name: re.findall(r'"--out"[^\n]*default=([^,\n]+)', p.read_text()) for p in scripts}
+    assert sum(map(len, defaults.values())) >= 5  # the pattern finds the scripts' --out defaults
+    assert not {name: d for name, d in defaults.items() if any('"results"' in x for x in d)}
