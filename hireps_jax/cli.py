@@ -97,6 +97,18 @@ def _read_config(config, path: Path) -> dict:
         raise config.ConfigError(f"{path}: malformed TOML: {err}") from None
 
 
+def _runtime_cause(err: Exception) -> str:
+    """The line of a jax runtime error that names its cause: for a host callback that
+    raised (a rater's timeout, say), the exception at the end of the callback's traceback
+    rather than XLA's "CpuCallback error" header."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    if not lines:
+        return type(err).__name__
+    if "Callback error" in lines[0] and len(lines) > 1 and not lines[-1].startswith("File "):
+        return lines[-1][:400]
+    return lines[0][:400]
+
+
 def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optional[int],
              seeds: Optional[int], out: Optional[Path], progress: bool, overwrite: bool,
              block: Optional[int], debug: bool, rating: Optional[dict] = None,
@@ -175,9 +187,7 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
         except failed_run as err:  # e.g. out of device memory, a physics time-out
             if debug:
                 raise
-            lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-            _fail(f"the computation failed: {lines[0][:400] if lines else type(err).__name__}"
-                  " (--debug shows the traceback)"
+            _fail(f"the computation failed: {_runtime_cause(err)} (--debug shows the traceback)"
                   + ("; every rating given is stored, the same command resumes the run" if server else ""))
         finally:
             signal.signal(signal.SIGTERM, previous)

@@ -340,3 +340,20 @@ def test_the_cli_starts_without_jax(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "hireps_jax.task"
+
+
+def test_a_failed_host_callback_is_reported_by_its_own_exception():
+    import jax
+    import jax.numpy as jnp
+
+    from hireps_jax import cli
+
+    def rater(x):
+        raise TimeoutError("no rating of query 3 within 300 s; the 3 ratings so far are stored")
+
+    f = jax.jit(lambda x: jax.pure_callback(rater, jax.ShapeDtypeStruct((), jnp.float32), x))
+    with pytest.raises(jax.errors.JaxRuntimeError) as err:
+        f(1.0).block_until_ready()
+    assert cli._runtime_cause(err.value) == "TimeoutError: no rating of query 3 within 300 s; the 3 ratings so far are stored"
+    assert cli._runtime_cause(jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: out of memory\nmore")) == \
+        "RESOURCE_EXHAUSTED: out of memory"

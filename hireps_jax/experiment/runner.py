@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 import warnings
+from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -608,14 +609,13 @@ def _available_bytes(device) -> int | None:
         return None
     found = []
     try:
-        for line in open("/proc/meminfo"):
-            if line.startswith("MemAvailable:"):
-                found.append(int(line.split()[1]) * 1024)
+        with open("/proc/meminfo") as meminfo:
+            found += [int(line.split()[1]) * 1024 for line in meminfo if line.startswith("MemAvailable:")]
     except OSError:
         pass
     try:  # a cgroup (container) limit below the host's memory
-        limit = open("/sys/fs/cgroup/memory.max").read().strip()
-        used = int(open("/sys/fs/cgroup/memory.current").read().strip())
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
         if limit.isdigit():
             found.append(int(limit) - used)
     except (OSError, ValueError):
