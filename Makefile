@@ -57,7 +57,7 @@ check-install:
 	cd tests && ../$(FLOOR)/bin/python -c "import numpy, scipy, jax, hireps_jax; print('floor set:', numpy.__version__, scipy.__version__, jax.__version__, hireps_jax.__file__)"
 	cd tests && ../$(FLOOR)/bin/python -m pytest -q -p no:cacheprovider --rootdir=. -c /dev/null \
 	  test_numpy_reference.py test_dual.py test_policies.py test_options_hmm.py
-	rm -rf $(FLOOR)
+	rm -rf $(FLOOR) build
 
 reproduce: $(STAMP)
 	$(BIN)/python scripts/reproduce.py

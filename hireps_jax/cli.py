@@ -172,7 +172,7 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
             if sweep:
                 base["sweep"] = sweep
             if rating is not None:
-                groups, server = web.attach(groups, out, **rating)
+                groups, server = web.attach(groups, out, host=rating["host"], port=rating["port"])
                 server.__enter__()
                 typer.echo(f"rate the outcomes at {server.url} (ratings: {server.session.store.path})", err=True)
             _, record = sweeps.execute(groups, seeds or cfg.seeds, out, progress, base=base,

@@ -295,12 +295,29 @@ def test_rate_plans_only_the_chosen_variant(tmp_path):
     overrides = {"arl.rater": "person", "chunk": 1}  # what `hireps rate` sets
     raw = web.rated_config(tomllib.loads(path.read_text()), overrides, "PI", str(path))
     groups = sweep.plan(config.validate(raw, overrides, source=str(path)), source=str(path))
-    groups, server = web.attach(groups, tmp_path, port=0, variant="PI")
+    groups, server = web.attach(groups, tmp_path, port=0)
     server._server.server_close()
     [group] = groups
     assert [p.label for p in group.points] == ["PI"]
     assert group.cfg.arl.rater == "person" and group.cfg.arl.acquisition == "pi"
     assert group.experiment.ask == server.session.ask and server.session.run.startswith("arl_fivelink/PI/")
+
+
+def test_rate_takes_a_variant_whose_label_an_override_corrects(tmp_path):
+    """`--variant "λ=1.1" --set arl.lam=1.7`: the variant is picked by its name in the file,
+    and the point it plans is called by the value it runs."""
+    import tomllib
+
+    from hireps_jax.arl import web
+
+    path = ROOT / "configs" / "arl_fivelink_pi.toml"
+    overrides = {"arl.rater": "person", "chunk": 1, "arl.lam": 1.7}
+    raw = web.rated_config(tomllib.loads(path.read_text()), overrides, "λ=1.1", str(path))
+    groups = sweep.plan(config.validate(raw, overrides, source=str(path)), source=str(path))
+    groups, server = web.attach(groups, tmp_path, port=0)
+    server._server.server_close()
+    [group] = groups
+    assert [p.label for p in group.points] == ["λ=1.7"] and group.cfg.arl.lam == 1.7
 
 
 def test_help_shows_brackets_and_whole_sentences():

@@ -267,20 +267,14 @@ def rated_config(raw: dict, overrides: dict, variant: str | None, source: str = 
     return raw
 
 
-def attach(groups: list, out: Path, host: str = "127.0.0.1", port: int = 8765,
-           variant: str | None = None) -> tuple[list, RatingServer]:
-    """The one point of a planned run (`variant` picks it from a config's variants; plan
-    the config of `rated_config` so that only that one is built) with a person as its
-    rater: the groups to execute and the (not yet started) page."""
+def attach(groups: list, out: Path, host: str = "127.0.0.1", port: int = 8765) -> tuple[list, RatingServer]:
+    """The one point of a planned run (plan the config of `rated_config`, cut to the rated
+    variant) with a person as its rater: the groups to execute and the (not yet started)
+    page."""
     from hireps_jax.experiment import sweep
 
     labels = [p.label for g in groups for p in g.points]
-    if variant is not None:
-        if variant not in labels:
-            raise ValueError(f"--variant {variant!r} is not one of the config's variants {labels}")
-        groups = [dataclasses.replace(g, points=[p for p in g.points if p.label == variant])
-                  for g in groups if any(p.label == variant for p in g.points)]
-    elif len(labels) != 1:
+    if len(labels) != 1:
         raise ValueError(f"a person rates one run at a time; pick one of {labels} with --variant")
     (group,) = groups
     if group.cfg.setting != "arl":
