@@ -8,6 +8,7 @@ _xla.configure()
 
 import enum  # noqa: E402
 import inspect  # noqa: E402
+import itertools  # noqa: E402
 import os  # noqa: E402
 import re  # noqa: E402
 import signal  # noqa: E402
@@ -87,16 +88,6 @@ def _parse_sets(sets: list[str], single: bool = False) -> dict:
     return parsed
 
 
-def _read_config(config, path: Path) -> dict:
-    """The raw TOML of a config file (config.load's reading, without validating)."""
-    import tomllib
-
-    try:
-        return tomllib.loads(config.read_text(path))
-    except tomllib.TOMLDecodeError as err:
-        raise config.ConfigError(f"{path}: malformed TOML: {err}") from None
-
-
 def _runtime_cause(err: Exception) -> str:
     """The line of a jax runtime error that names its cause: for a host callback that
     raised (a rater's timeout, say), the exception at the end of the callback's traceback
@@ -139,14 +130,12 @@ def _execute(config_path: Path, sets: list[str], grid: bool, iterations: Optiona
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a batch system's stop: like Ctrl-C
     try:
         try:
-            raw = _read_config(config, config_path)
+            raw = config.read(config_path)
             if rating is not None:  # only the rated variant is checked and run
                 from hireps_jax.arl import web
 
                 raw = web.rated_config(raw, overrides, rating["variant"], str(config_path))
-                cfg = config.validate(raw, overrides, source=str(config_path))
-            else:
-                cfg = config.load(config_path, overrides)
+            cfg = config.validate(raw, overrides, source=str(config_path))
 
             import jax
 
@@ -287,15 +276,9 @@ def plot(
 
 def _box(low, high) -> str:
     """An action box as its intervals, a run of n equal ones as `[low, high] x n`."""
-    parts, runs = [], []
-    for interval in zip(map(float, low), map(float, high)):
-        if runs and runs[-1][0] == interval:
-            runs[-1][1] += 1
-        else:
-            runs.append([interval, 1])
-    for (lo, hi), n in runs:
-        parts.append(f"[{lo:g}, {hi:g}]" + (f" x {n}" if n > 1 else ""))
-    return ", ".join(parts)
+    runs = ((interval, len(list(same))) for interval, same in
+            itertools.groupby(zip(map(float, low), map(float, high))))
+    return ", ".join(f"[{lo:g}, {hi:g}]" + (f" x {n}" if n > 1 else "") for (lo, hi), n in runs)
 
 
 @_command

@@ -250,13 +250,17 @@ def read_text(path: str | Path) -> str:
         raise ConfigError(f"{path}: cannot read: {err.strerror or err}") from None
 
 
-def load(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
-    """Read and validate a TOML config; `overrides` are dotted keys → values."""
+def read(path: str | Path) -> dict:
+    """The raw (unvalidated) table of a TOML config file, or a ConfigError saying why not."""
     try:
-        raw = tomllib.loads(read_text(path))
+        return tomllib.loads(read_text(path))
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: malformed TOML: {err}") from None
-    return validate(raw, overrides, source=str(path))
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read and validate a TOML config; `overrides` are dotted keys → values."""
+    return validate(read(path), overrides, source=str(path))
 
 
 def warnings(points: dict[str, ExperimentConfig]) -> list[str]:

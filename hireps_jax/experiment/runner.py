@@ -521,28 +521,11 @@ def _direct(fn, *args):
 
 
 def _from_worker(fn, *args):
-    """fn(*args) called from a worker thread while this one waits on an event (Ctrl-C
-    gets through every POLL seconds): for an experiment whose host callback waits (a
-    person's rating, `waits_on_host`), which the CPU runs in the calling thread, and the
-    whole call with it, beyond the reach of a signal handler."""
-    x64, precision = jax.config.jax_enable_x64, jax.config.jax_default_matmul_precision
-    done, box = threading.Event(), {}
-
-    def work():
-        try:
-            with jax.enable_x64(x64), jax.default_matmul_precision(precision):
-                box["out"] = fn(*args)
-        except BaseException as err:  # noqa: BLE001 - raised again in the caller's thread
-            box["error"] = err
-        finally:
-            done.set()
-
-    threading.Thread(target=work, name="hireps-chunk", daemon=True).start()
-    while not done.wait(POLL):
-        pass
-    if "error" in box:
-        raise box["error"]
-    return box["out"]
+    """fn(*args) from a worker thread while this one waits (`_in_thread`, which lets
+    Ctrl-C through): for an experiment whose host callback waits (a person's rating,
+    `waits_on_host`), which the CPU runs in the calling thread, and the whole call with
+    it, beyond the reach of a signal handler."""
+    return _in_thread(lambda: fn(*args), False, "")
 
 
 def _wait(tree, bar, advance):
